@@ -1,0 +1,91 @@
+"""The simulated world: every vessel of a scenario, stepped by the shared vessel model.
+
+Pure: :func:`step_world` returns a new :class:`WorldState` and never mutates its input.
+Controlled vessels follow the Fossen model (companion.vessel, RK4) under the generalized
+force they are given; traffic moves at constant velocity along its initial heading.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+
+from companion.scenario import Scenario, ScenarioVessel
+from companion.vessel import VesselModel, load_vessel, rk4_step
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ShipState:
+    """One vessel: eta = [north_m, east_m, heading_rad] (3,), nu = [u_mps, v_mps, r_radps] (3,)."""
+
+    name: str
+    eta: np.ndarray
+    nu: np.ndarray
+    controlled: bool
+    disc_radius_m: float
+    hull_radius_m: float
+
+    @property
+    def pos_ned_m(self) -> np.ndarray:
+        return self.eta[:2]
+
+    @property
+    def vel_ned_mps(self) -> np.ndarray:
+        """Velocity over ground in NED (R(psi) applied to [u, v])."""
+        c, s = math.cos(self.eta[2]), math.sin(self.eta[2])
+        u, v = self.nu[0], self.nu[1]
+        return np.array([c * u - s * v, s * u + c * v])
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class WorldState:
+    t_s: float
+    ships: tuple[ShipState, ...]
+
+    def ship(self, name: str) -> ShipState:
+        for s in self.ships:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
+def initial_world(scenario: Scenario) -> WorldState:
+    """The scenario's vessels at t = 0, moving at their initial surge speed."""
+    return WorldState(0.0, tuple(_initial_ship(v) for v in scenario.vessel))
+
+
+def _initial_ship(v: ScenarioVessel) -> ShipState:
+    eta = np.array([v.position_m[0], v.position_m[1], v.heading_rad], dtype=float)
+    nu = np.array([v.speed_mps, 0.0, 0.0])
+    return ShipState(v.name, eta, nu, v.controlled, v.disc_radius_m, v.hull_radius_m)
+
+
+def models_for(scenario: Scenario) -> dict[str, VesselModel]:
+    """One VesselModel per controlled vessel, loaded from config/vessels/<model>.toml (cached per model)."""
+    cache: dict[str, VesselModel] = {}
+    out = {}
+    for v in scenario.controlled:
+        if v.model not in cache:
+            cache[v.model] = VesselModel.from_config(load_vessel(v.model))
+        out[v.name] = cache[v.model]
+    return out
+
+
+def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: Mapping[str, np.ndarray],
+               dt_s: float, b_ned: Mapping[str, np.ndarray] | None = None) -> WorldState:
+    """Advance every vessel by ``dt_s``; ``tau_body[name]`` (3,) for each controlled vessel (zero if absent)."""
+    ships = []
+    zero = np.zeros(3)
+    for s in state.ships:
+        if s.controlled:
+            b = None if b_ned is None else b_ned.get(s.name)
+            eta, nu = rk4_step(models[s.name], s.eta, s.nu, tau_body.get(s.name, zero), dt_s, b)
+            ships.append(replace(s, eta=eta, nu=nu))
+        else:
+            eta = s.eta.copy()
+            eta[:2] += s.vel_ned_mps * dt_s
+            ships.append(replace(s, eta=eta))
+    return WorldState(state.t_s + dt_s, tuple(ships))
