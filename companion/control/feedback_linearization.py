@@ -1,0 +1,79 @@
+"""PD feedback linearization (paper eq. 4-5) tracking the via-point reference of eq. 12.
+
+    tau = -R^T b + C(nu) nu + D(nu) nu + M R^T (eta_ref_ddot - K_d e_dot - K_p e - R_dot nu)
+
+with e = eta - eta_ref (heading error wrapped to (-pi, pi]), K_p = omega^2, K_d = 2 zeta omega,
+so that without saturation the closed loop is e_ddot + K_d e_dot + K_p e = 0 (eq. 5).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.config import spec
+from companion.vessel import VesselModel, coriolis_damping_force, rotation, wrap_pi
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ControlSettings:
+    """Gains and limits of the PD feedback-linearization controller (config section [control])."""
+
+    zeta: float = spec(1.0, lo=0.0, lo_open=True, hi=2.0, doc="damping ratio of eq. 5")
+    omega_free_radps: float = spec(4.0, unit="rad/s", lo=0.0, lo_open=True, doc="natural frequency, no obstacle near")
+    omega_near_radps: float = spec(0.8, unit="rad/s", lo=0.0, lo_open=True, doc="natural frequency near an obstacle")
+    tau_max: tuple[float, float, float] = spec((2.0, 2.0, 2.0), unit="N, N, N m", lo=0.0, lo_open=True)
+    heading_hold_radius_m: float = spec(0.02, unit="m", lo=0.0,
+                                        doc="via-point this close to the vessel: hold heading, do not chase it")
+
+
+def via_point_lead_s(omega_radps: float, zeta: float) -> float:
+    """Lead time that makes the via-point loop settle at the chosen velocity V.
+
+    With q_ref = q + T V carried along with the vessel, eq. 5 settles where
+    K_d q_dot = K_p T V, i.e. q_dot = (omega T / 2 zeta) V. T = 2 zeta / omega gives q_dot = V;
+    the paper's T = h (1 s at omega = 4) would drive the hull at 2 V, faster than the QP approved.
+    """
+    return 2.0 * zeta / omega_radps
+
+
+def via_point(eta: np.ndarray, vel_ned_mps: np.ndarray, lead_s: float, heading_hold_radius_m: float) -> np.ndarray:
+    """eta_ref of eq. 12, (3,): q + lead * V, heading toward it (held when the via-point is near)."""
+    dn, de = lead_s * vel_ned_mps[0], lead_s * vel_ned_mps[1]
+    if math.hypot(dn, de) < heading_hold_radius_m:
+        heading = eta[2]
+    else:
+        heading = math.atan2(de, dn)
+    return np.array([eta[0] + dn, eta[1] + de, heading])
+
+
+def pd_feedback_linearization(model: VesselModel, eta: np.ndarray, nu: np.ndarray, eta_ref: np.ndarray,
+                              omega_radps: float, settings: ControlSettings,
+                              eta_ref_dot: np.ndarray | None = None, eta_ref_ddot: np.ndarray | None = None,
+                              b_ned: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Generalized force of eq. 4 in the body frame.
+
+    Returns (tau_sat (3,), tau_unsat (3,)): saturated at +-settings.tau_max, and before saturation.
+    """
+    kp = omega_radps * omega_radps
+    kd = 2.0 * settings.zeta * omega_radps
+    psi = eta[2]
+    c, s = math.cos(psi), math.sin(psi)
+    R = rotation(psi)
+    u, v, r = nu
+    e = eta - eta_ref
+    e[2] = wrap_pi(e[2])
+    e_dot = R @ nu
+    if eta_ref_dot is not None:
+        e_dot = e_dot - eta_ref_dot
+    r_dot_nu = np.array([r * (-s * u - c * v), r * (c * u - s * v), 0.0])
+    accel_ned = -kd * e_dot - kp * e - r_dot_nu
+    if eta_ref_ddot is not None:
+        accel_ned = accel_ned + eta_ref_ddot
+    tau = model.M @ (R.T @ accel_ned) + coriolis_damping_force(model.hydro, nu)
+    if b_ned is not None:
+        tau = tau - R.T @ b_ned
+    lim = np.asarray(settings.tau_max)
+    return np.clip(tau, -lim, lim), tau

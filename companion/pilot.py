@@ -1,0 +1,140 @@
+"""One vessel's whole decision chain as a single pure step function (Algorithm 1, steps 2.1-2.9).
+
+    (own state, obstacles, goal, time, memory) -> (mode, U, V, via-point, tau, thruster commands)
+
+Both drivers call :func:`pilot_step`: the in-process runner (tools/run_scenario.py) and the
+MAVLink node (companion/node.py). Nothing here knows where its inputs came from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from companion.control.allocation import AllocationResult, allocate
+from companion.control.feedback_linearization import pd_feedback_linearization, via_point, via_point_lead_s
+from companion.guidance import colregs
+from companion.guidance.avoidance import AvoidanceResult, avoid
+from companion.guidance.supervisor import Mode, desired_velocity, select_mode
+from companion.obstacle import Obstacle, disc_separation_m
+from companion.settings import CompanionSettings
+from companion.vessel import VesselConfig, VesselModel
+
+
+@dataclass(frozen=True, eq=False)
+class PilotParams:
+    """Everything constant for one vessel: settings, hull, its disc."""
+
+    settings: CompanionSettings
+    vessel: VesselConfig
+    model: VesselModel
+    disc_radius_m: float
+    hull_radius_m: float
+    cruise_speed_mps: float
+
+    @classmethod
+    def build(cls, settings: CompanionSettings, vessel: VesselConfig, *, disc_radius_m: float,
+              hull_radius_m: float, cruise_speed_mps: float | None = None) -> "PilotParams":
+        cruise = settings.guidance.cruise_speed_mps if cruise_speed_mps is None else cruise_speed_mps
+        return cls(settings, vessel, VesselModel.from_config(vessel), disc_radius_m, hull_radius_m,
+                   min(cruise, settings.guidance.max_speed_mps))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PilotMemory:
+    """What the pilot carries from one step to the next."""
+
+    mode: Mode = "free"
+    azimuth_rad: np.ndarray | None = None
+    colregs: colregs.ColregsMemory = field(default_factory=colregs.ColregsMemory)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PilotOutput:
+    """One step's decision and diagnostics (NED unless stated; body frame for tau)."""
+
+    t_s: float
+    mode: Mode
+    nearest_id: str | None
+    nearest_separation_m: float
+    desired_vel_ned_mps: np.ndarray      # U (2,), after the rule layer's bias
+    target_vel_ned_mps: np.ndarray       # U (2,) before the rule layer
+    chosen_vel_ned_mps: np.ndarray       # V (2,)
+    eta_ref: np.ndarray                  # via-point (3,)
+    omega_radps: float
+    tau_body: np.ndarray                 # saturated generalized force (3,)
+    tau_unsat_body: np.ndarray           # before saturation (3,)
+    allocation: AllocationResult
+    avoidance: AvoidanceResult | None    # None in free navigation
+    roles: Mapping[str, str]
+
+
+def nearest(own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
+            obstacles: Sequence[Obstacle]) -> tuple[str | None, float]:
+    """(ident, Delta) of the obstacle with the least disc separation; (None, inf) for none."""
+    best_id, best = None, math.inf
+    for ob in obstacles:
+        d = disc_separation_m(own_pos_ned_m, own_disc_radius_m, ob.pos_ned_m, ob.disc_radius_m)
+        if d < best:
+            best_id, best = ob.ident, d
+    return best_id, best
+
+
+def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel_ned_mps: np.ndarray,
+                  obstacles: Sequence[Obstacle], goal_ned_m: np.ndarray, t_s: float):
+    """Steps 2.2-2.6: mode, U, rule-layer bias, and the constraint set for V. Returns a tuple
+    (mode, nearest_id, d, U, U_biased, roles, colregs_memory, in_range, margin_m)."""
+    g = params.settings.guidance
+    pos = eta[:2]
+    in_range = [ob for ob in obstacles
+                if disc_separation_m(pos, params.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m) <= g.sensing_range_m]
+    nid, d = nearest(pos, params.disc_radius_m, in_range)
+    dist_target = math.hypot(goal_ned_m[0] - pos[0], goal_ned_m[1] - pos[1])
+    mode = select_mode(g, memory.mode, d, dist_target)
+    U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
+    roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, vel_ned_mps, float(eta[2]),
+                                 in_range, t_s)
+    U_biased = U
+    if mode in ("colregs", "emergency"):
+        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles)
+    margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
+    return mode, nid, d, U, U_biased, roles, cmem, in_range, margin
+
+
+def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np.ndarray,
+               obstacles: Sequence[Obstacle], goal_ned_m: np.ndarray, t_s: float,
+               chosen_vel_override: np.ndarray | None = None) -> tuple[PilotOutput, PilotMemory]:
+    """One control step for one vessel.
+
+    eta (3,) [north_m, east_m, heading_rad], nu (3,) body [u, v, r]; obstacles predicted to t_s;
+    goal_ned_m (2,). ``chosen_vel_override`` (2,) replaces the decentralized QP's V (the
+    centralized form solves all vessels at once and passes each its V).
+    """
+    s = params.settings
+    g = s.guidance
+    c, sn = math.cos(eta[2]), math.sin(eta[2])
+    vel = np.array([c * nu[0] - sn * nu[1], sn * nu[0] + c * nu[1]])
+    mode, nid, d, U, U_biased, roles, cmem, in_range, margin = plan_velocity(
+        params, memory, eta, vel, obstacles, goal_ned_m, t_s)
+
+    near = d <= g.d_cr_m + g.hysteresis_m
+    avoidance = None
+    if chosen_vel_override is not None:
+        V = np.asarray(chosen_vel_override, dtype=float)
+    elif near:
+        avoidance = avoid(U_biased, eta[:2], params.disc_radius_m, in_range, h_s=g.h_s, margin_m=margin,
+                          max_speed_mps=g.max_speed_mps, backend=g.qp_backend)
+        V = avoidance.vel_ned_mps
+    else:
+        V = U_biased
+
+    omega = s.control.omega_near_radps if near else s.control.omega_free_radps
+    eta_ref = via_point(eta, V, via_point_lead_s(omega, s.control.zeta), s.control.heading_hold_radius_m)
+    tau, tau_unsat = pd_feedback_linearization(params.model, eta, nu, eta_ref, omega, s.control)
+    az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
+    alloc = allocate(params.vessel.actuator, params.vessel.allocation, tau, az_prev, backend=g.qp_backend)
+    out = PilotOutput(t_s, mode, nid, d, U_biased, U, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, roles)
+    return out, replace(memory, mode=mode, azimuth_rad=alloc.azimuth_rad, colregs=cmem)

@@ -1,0 +1,69 @@
+import math
+
+import numpy as np
+import pytest
+
+from companion.control.feedback_linearization import (ControlSettings, pd_feedback_linearization, via_point,
+                                                      via_point_lead_s)
+from companion.vessel import VesselModel, load_vessel, rk4_step
+
+MODEL = VesselModel.from_config(load_vessel("cybership2"))
+UNSATURATED = ControlSettings(tau_max=(1e9, 1e9, 1e9))
+
+
+def test_that_the_closed_loop_follows_eq_5_by_the_critically_damped_solution():
+    # e(t) = (e0 + (e0_dot + w e0) t) exp(-w t) for zeta = 1, each NED axis independently
+    w = 0.8
+    eta_ref = np.array([2.0, -1.0, 0.3])
+    eta, nu = np.zeros(3), np.zeros(3)
+    e0 = eta - eta_ref
+    dt = 0.005
+    for k in range(1, 1601):
+        tau, _ = pd_feedback_linearization(MODEL, eta, nu, eta_ref, w, UNSATURATED)
+        eta, nu = rk4_step(MODEL, eta, nu, tau, dt)
+        if k % 400 == 0:
+            t = k * dt
+            expected = (e0 + w * e0 * t) * math.exp(-w * t)
+            err = eta - eta_ref
+            assert np.allclose(err, expected, atol=2e-3), (t, err, expected)
+
+
+def test_that_the_generalized_force_is_saturated_at_tau_max():
+    s = ControlSettings()
+    tau, raw = pd_feedback_linearization(MODEL, np.zeros(3), np.zeros(3), np.array([50.0, 50.0, 3.0]), 4.0, s)
+    assert np.all(np.abs(tau) <= 2.0 + 1e-12) and np.max(np.abs(raw)) > 2.0
+
+
+def test_that_the_heading_error_is_wrapped_the_short_way():
+    # at heading 179 deg a reference of -179 deg is 2 deg to starboard: positive yaw torque
+    s = UNSATURATED
+    eta = np.array([0.0, 0.0, math.radians(179)])
+    tau, _ = pd_feedback_linearization(MODEL, eta, np.zeros(3), np.array([0.0, 0.0, math.radians(-179)]), 1.0, s)
+    assert tau[2] > 0
+    assert tau[2] == pytest.approx(MODEL.M[2, 2] * math.radians(2), rel=1e-6)
+
+
+def test_that_the_via_point_lead_makes_the_hull_settle_at_the_chosen_velocity():
+    V = np.array([0.3, 0.1])
+    w, s = 4.0, ControlSettings()
+    eta, nu = np.array([0.0, 0.0, math.atan2(V[1], V[0])]), np.zeros(3)
+    for _ in range(1200):
+        ref = via_point(eta, V, via_point_lead_s(w, s.zeta), s.heading_hold_radius_m)
+        tau, _ = pd_feedback_linearization(MODEL, eta, nu, ref, w, s)
+        eta, nu = rk4_step(MODEL, eta, nu, tau, 0.05)
+    c, sn = math.cos(eta[2]), math.sin(eta[2])
+    vel = np.array([c * nu[0] - sn * nu[1], sn * nu[0] + c * nu[1]])
+    assert np.allclose(vel, V, atol=2e-3)
+
+
+def test_that_the_paper_lead_of_h_would_drive_the_hull_at_twice_v():
+    # q_ref = q + h V with h = 1 s and omega = 4: settles at (omega h / 2 zeta) V = 2 V
+    assert 4.0 * 1.0 / 2.0 == pytest.approx(1.0 / via_point_lead_s(4.0, 1.0))
+
+
+def test_that_a_near_via_point_holds_the_heading():
+    eta = np.array([1.0, 1.0, 0.7])
+    ref = via_point(eta, np.array([0.001, -0.001]), 0.5, 0.02)
+    assert ref[2] == 0.7
+    ref = via_point(eta, np.array([0.0, -0.3]), 0.5, 0.02)
+    assert ref[2] == pytest.approx(-math.pi / 2)

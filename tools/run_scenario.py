@@ -1,0 +1,250 @@
+"""Run a scenario in-process: every controlled vessel runs its own pilot; write summary.json,
+the paper's figures and a rerun recording.
+
+    python -m tools.run_scenario config/scenarios/paper_case1.toml --out runs/case1
+
+Exit codes: 0 ran (see summary.json for the verdict), 2 bad input (nothing ran).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from companion.config import ConfigError
+from companion.guidance.avoidance import avoid_centralized
+from companion.guidance.supervisor import MODES
+from companion.obstacle import Obstacle
+from companion.pilot import PilotMemory, PilotOutput, PilotParams, pilot_step, plan_velocity
+from companion.qp import percentile_us
+from companion.scenario import Scenario, load_scenario
+from companion.settings import CompanionSettings, load_settings
+from companion.vessel import load_vessel
+from sim_bridge.world import WorldState, initial_world, models_for, step_world
+
+DT_CONTROL_S = 0.1       # 10 Hz, the companion's rate over MAVLink
+PHYSICS_SUBSTEPS = 2     # RK4 at 20 Hz
+SETTLE_AFTER_ARRIVAL_S = 2.0
+
+
+@dataclass
+class RunResult:
+    """The whole history of a run, enough for the summary, the figures and the recording."""
+
+    scenario: Scenario
+    settings: CompanionSettings
+    t_s: list[float] = field(default_factory=list)
+    eta: dict[str, list[np.ndarray]] = field(default_factory=dict)           # every vessel, (3,) per step
+    vel_ned: dict[str, list[np.ndarray]] = field(default_factory=dict)       # every vessel, (2,) per step
+    outputs: dict[str, list[PilotOutput]] = field(default_factory=dict)      # controlled vessels
+    arrival_time_s: dict[str, float] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    @property
+    def names(self) -> list[str]:
+        return [v.name for v in self.scenario.vessel]
+
+    def array(self, name: str) -> np.ndarray:
+        """(T, 3) eta history of one vessel."""
+        return np.asarray(self.eta[name])
+
+    def separations(self, hull: bool = False) -> dict[tuple[str, str], np.ndarray]:
+        """Disc (or hull) separation (T,) of every pair that includes a controlled vessel."""
+        vs = self.scenario.vessel
+        out = {}
+        for i, a in enumerate(vs):
+            for b in vs[i + 1:]:
+                if not (a.controlled or b.controlled):
+                    continue
+                ra = a.hull_radius_m if hull else a.disc_radius_m
+                rb = b.hull_radius_m if hull else b.disc_radius_m
+                d = np.hypot(*(self.array(a.name)[:, :2] - self.array(b.name)[:, :2]).T)
+                out[(a.name, b.name)] = d - ra - rb
+        return out
+
+
+def obstacles_for(world: WorldState, own: str) -> list[Obstacle]:
+    """Every other vessel as seen with perfect knowledge (true position and velocity)."""
+    return [Obstacle(s.name, s.eta[:2].copy(), s.vel_ned_mps, s.disc_radius_m, s.hull_radius_m)
+            for s in world.ships if s.name != own]
+
+
+def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float = DT_CONTROL_S,
+        progress: Callable[[float], None] | None = None) -> RunResult:
+    """Simulate until every controlled vessel has arrived (plus a short settle) or duration_s."""
+    models = models_for(scenario)
+    params = {v.name: PilotParams.build(settings, load_vessel(v.model), disc_radius_m=v.disc_radius_m,
+                                        hull_radius_m=v.hull_radius_m, cruise_speed_mps=v.cruise_speed_mps)
+              for v in scenario.controlled}
+    goals = {v.name: np.array(v.target_m, dtype=float) for v in scenario.controlled}
+    memory = {name: PilotMemory() for name in params}
+    world = initial_world(scenario)
+    res = RunResult(scenario, settings, eta={n: [] for n in [v.name for v in scenario.vessel]},
+                    vel_ned={v.name: [] for v in scenario.vessel}, outputs={n: [] for n in params})
+    centralized = settings.guidance.form == "centralized"
+    dt_phys = dt_control_s / PHYSICS_SUBSTEPS
+    n_steps = int(math.ceil(scenario.duration_s / dt_control_s))
+    all_arrived_at = None
+    t0 = time.perf_counter()
+    for k in range(n_steps + 1):
+        t = world.t_s
+        for s in world.ships:
+            res.eta[s.name].append(s.eta.copy())
+            res.vel_ned[s.name].append(s.vel_ned_mps)
+        res.t_s.append(t)
+        if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
+            break
+        overrides = _centralized_velocities(params, memory, world, goals, t) if centralized else {}
+        taus = {}
+        for name, p in params.items():
+            ship = world.ship(name)
+            out, memory[name] = pilot_step(p, memory[name], ship.eta, ship.nu, obstacles_for(world, name),
+                                           goals[name], t, overrides.get(name))
+            res.outputs[name].append(out)
+            taus[name] = out.allocation.tau_achieved
+            if out.mode == "arrived" and name not in res.arrival_time_s:
+                res.arrival_time_s[name] = t
+        if all_arrived_at is None and len(res.arrival_time_s) == len(params):
+            all_arrived_at = t
+        for _ in range(PHYSICS_SUBSTEPS):
+            world = step_world(models, world, taus, dt_phys)
+        if progress is not None and k % 50 == 0:
+            progress(t)
+    res.wall_s = time.perf_counter() - t0
+    return res
+
+
+def _centralized_velocities(params, memory, world: WorldState, goals, t: float) -> dict[str, np.ndarray]:
+    """Eq. 11 over all controlled vessels at once; traffic constrains each with its own velocity."""
+    names = list(params)
+    g = next(iter(params.values())).settings.guidance
+    U, pos, radii = [], [], []
+    for name in names:
+        ship = world.ship(name)
+        plan = plan_velocity(params[name], memory[name], ship.eta, ship.vel_ned_mps,
+                             obstacles_for(world, name), goals[name], t)
+        U.append(plan[4])
+        pos.append(ship.eta[:2])
+        radii.append(params[name].disc_radius_m)
+    traffic = [Obstacle(s.name, s.eta[:2].copy(), s.vel_ned_mps, s.disc_radius_m, s.hull_radius_m)
+               for s in world.ships if not s.controlled]
+    r = avoid_centralized(np.array(U), np.array(pos), np.array(radii), traffic, h_s=g.h_s,
+                          margin_m=g.margin_emergency_m, max_speed_mps=g.max_speed_mps,
+                          pair_range_m=g.d_cr_m + g.hysteresis_m, backend=g.qp_backend)
+    V = r.vel_ned_mps.reshape(-1, 2)
+    return {name: V[i] for i, name in enumerate(names)}
+
+
+def summarize(res: RunResult) -> dict:
+    """The summary.json object (schema fixed by the core issue; keys may only be added)."""
+    seps, hulls = res.separations(), res.separations(hull=True)
+    min_sep = min((float(v.min()) for v in seps.values()), default=math.inf)
+    min_gap = min((float(v.min()) for v in hulls.values()), default=math.inf)
+    collisions = sum(1 for v in hulls.values() if v.min() < 0.0)
+    qp_us, alloc_us, fallbacks = [], [], 0
+    vessels = {}
+    for v in res.scenario.vessel:
+        eta = res.array(v.name)
+        path = float(np.sum(np.hypot(*np.diff(eta[:, :2], axis=0).T))) if len(eta) > 1 else 0.0
+        entry = {"controlled": v.controlled, "path_length_m": path}
+        if v.controlled:
+            outs = res.outputs[v.name]
+            dt = np.diff(res.t_s[:len(outs) + 1]) if len(outs) else np.zeros(0)
+            time_in = {m: 0.0 for m in MODES}
+            for o, d in zip(outs, dt):
+                time_in[o.mode] += float(d)
+            tau = np.array([o.tau_body for o in outs]).reshape(-1, 3)
+            force = np.array([o.allocation.force_n for o in outs]).reshape(len(outs), -1)
+            az = np.array([o.allocation.azimuth_rad for o in outs]).reshape(len(outs), -1)
+            for o in outs:
+                alloc_us.append(o.allocation.solve_us)
+                if o.avoidance is not None:
+                    qp_us.append(o.avoidance.solve_us)
+                    fallbacks += int(o.avoidance.fallback)
+            entry.update({
+                "arrived": v.name in res.arrival_time_s,
+                "arrival_time_s": res.arrival_time_s.get(v.name),
+                "max_abs_tau": np.abs(tau).max(axis=0).tolist() if len(tau) else [0.0, 0.0, 0.0],
+                "max_abs_force_n": float(np.abs(force).max()) if force.size else 0.0,
+                "max_abs_azimuth_deg": float(np.degrees(np.abs(az).max())) if az.size else 0.0,
+                "max_allocation_residual": float(max((np.abs(o.allocation.residual).max() for o in outs), default=0.0)),
+                "time_in_mode_s": {m: time_in[m] for m in ("free", "colregs", "emergency")},
+                "time_arrived_s": time_in["arrived"],
+            })
+        vessels[v.name] = entry
+    return {
+        "scenario": res.scenario.name,
+        "sim_time_s": float(res.t_s[-1]) if res.t_s else 0.0,
+        "min_separation_m": min_sep,
+        "min_hull_gap_m": min_gap,
+        "collisions": collisions,
+        "vessels": vessels,
+        "qp": {"solves": len(qp_us), "median_us": percentile_us(qp_us, 50), "p99_us": percentile_us(qp_us, 99),
+               "fallbacks": fallbacks, "backend": res.settings.guidance.qp_backend,
+               "form": res.settings.guidance.form},
+        "allocation": {"calls": len(alloc_us), "median_us": percentile_us(alloc_us, 50),
+                       "p99_us": percentile_us(alloc_us, 99)},
+        "wall_time_s": res.wall_s,
+        "realtime_factor": (res.t_s[-1] / res.wall_s) if res.wall_s > 0 and res.t_s else 0.0,
+    }
+
+
+def passed(summary: dict) -> bool:
+    """The scenario criteria: no disc overlap and every controlled vessel arrived."""
+    return summary["min_separation_m"] >= 0.0 and all(
+        v["arrived"] for v in summary["vessels"].values() if v["controlled"])
+
+
+def write_outputs(res: RunResult, out_dir: Path, *, figures: bool = True, recording: bool = True) -> dict:
+    """Write summary.json, the figures and the recording into ``out_dir``; return the summary."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = summarize(res)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        from tools import plots
+        plots.write_figures(res, out_dir)
+    if recording:
+        from companion import recorder
+        recorder.record_run(res, out_dir / "recording.rrd")
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.run_scenario", description=__doc__.splitlines()[0])
+    ap.add_argument("scenario", type=Path, help="config/scenarios/*.toml")
+    ap.add_argument("--out", type=Path, required=True, help="output directory")
+    ap.add_argument("--config", type=Path, default=None, help="companion settings (default config/companion.toml)")
+    ap.add_argument("--centralized", action="store_true", help="solve eq. 11 for all vessels at once")
+    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--no-recording", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+        settings = load_settings(args.config) if args.config else load_settings()
+        for v in scenario.vessel:
+            load_vessel(v.model)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.centralized:
+        from dataclasses import replace
+        settings = replace(settings, guidance=replace(settings.guidance, form="centralized"))
+    res = run(scenario, settings)
+    summary = write_outputs(res, args.out, figures=not args.no_figures, recording=not args.no_recording)
+    verdict = "PASS" if passed(summary) else "FAIL"
+    print(f"{scenario.name}: {verdict} min separation {summary['min_separation_m']:.3f} m, "
+          f"collisions {summary['collisions']}, sim {summary['sim_time_s']:.1f} s in {res.wall_s:.2f} s "
+          f"({summary['realtime_factor']:.0f}x) -> {args.out / 'summary.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
