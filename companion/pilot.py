@@ -15,7 +15,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from companion.control.allocation import AllocationResult, allocate
-from companion.control.feedback_linearization import pd_feedback_linearization, via_point, via_point_lead_s
+from companion.control.feedback_linearization import pd_feedback_linearization, via_point
 from companion.guidance import colregs
 from companion.guidance.avoidance import AvoidanceResult, avoid
 from companion.guidance.supervisor import Mode, desired_velocity, select_mode
@@ -96,10 +96,11 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     mode = select_mode(g, memory.mode, d, dist_target)
     U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
     roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, vel_ned_mps, float(eta[2]),
-                                 in_range, t_s)
+                                 in_range, t_s, own_disc_radius_m=params.disc_radius_m)
     U_biased = U
     if mode in ("colregs", "emergency"):
-        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles)
+        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles,
+                                     own_disc_radius_m=params.disc_radius_m)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
     return mode, nid, d, U, U_biased, roles, cmem, in_range, margin
 
@@ -132,7 +133,7 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
         V = U_biased
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
-    eta_ref = via_point(eta, V, via_point_lead_s(omega, s.control.zeta), s.control.heading_hold_radius_m)
+    eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
     tau, tau_unsat = pd_feedback_linearization(params.model, eta, nu, eta_ref, omega, s.control)
     az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
     alloc = allocate(params.vessel.actuator, params.vessel.allocation, tau, az_prev, backend=g.qp_backend)

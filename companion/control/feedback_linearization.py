@@ -27,6 +27,12 @@ class ControlSettings:
     tau_max: tuple[float, float, float] = spec((2.0, 2.0, 2.0), unit="N, N, N m", lo=0.0, lo_open=True)
     heading_hold_radius_m: float = spec(0.02, unit="m", lo=0.0,
                                         doc="via-point this close to the vessel: hold heading, do not chase it")
+    via_point_lead_s: float | None = spec(None, unit="s", lo=0.0, lo_open=True,
+                                          doc="q_ref = q + lead V; unset: 2 zeta / omega (see via_point_lead_s())")
+
+    def lead_s(self, omega_radps: float) -> float:
+        """The via-point lead in use at natural frequency ``omega_radps``."""
+        return via_point_lead_s(omega_radps, self.zeta) if self.via_point_lead_s is None else self.via_point_lead_s
 
 
 def via_point_lead_s(omega_radps: float, zeta: float) -> float:

@@ -100,3 +100,18 @@ def test_that_rk4_does_not_mutate_its_inputs():
                                         (0.5, 0.5), (-7.0, -7.0 + 2 * math.pi)])
 def test_that_wrap_pi_maps_into_the_half_open_interval(a, expected):
     assert wrap_pi(a) == pytest.approx(expected)
+
+
+def test_that_the_scalar_rk4_matches_the_matrix_form_of_eq_1():
+    for _ in range(50):
+        eta, nu = rng.uniform(-3, 3, 3), rng.uniform(-0.6, 0.6, 3)
+        tau, b, dt = rng.uniform(-2, 2, 3), rng.uniform(-0.5, 0.5, 3), 0.05
+        k = [state_derivative(MODEL, eta, nu, tau, b)]
+        for a in (0.5, 0.5, 1.0):
+            e2, n2 = eta + a * dt * k[-1][0], nu + a * dt * k[-1][1]
+            k.append(state_derivative(MODEL, e2, n2, tau, b))
+        eta_ref = eta + dt / 6 * (k[0][0] + 2 * k[1][0] + 2 * k[2][0] + k[3][0])
+        nu_ref = nu + dt / 6 * (k[0][1] + 2 * k[1][1] + 2 * k[2][1] + k[3][1])
+        e1, n1 = rk4_step(MODEL, eta, nu, tau, dt, b)
+        assert np.allclose(e1[:2], eta_ref[:2], atol=1e-12) and np.allclose(n1, nu_ref, atol=1e-12)
+        assert wrap_pi(e1[2] - eta_ref[2]) == pytest.approx(0.0, abs=1e-12)

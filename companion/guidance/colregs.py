@@ -1,0 +1,317 @@
+"""COLREGs rule layer for the band sigma < d <= d_CR of Algorithm 1 (rules 7, 13-17).
+
+The layer does not keep the discs apart: the avoidance QP (eq. 11) is always solved beneath
+it. It only turns the desired velocity U (the capped direction to the target) into a biased
+U' of the same speed, so the QP's closest safe velocity follows the rules of the road:
+
+- :func:`assess` gives every moving contact a :data:`Role`, latched until the contact is past
+  and clear (range opening and disc separation >= ``clear_separation_m``), so roles do not
+  flicker as the geometry changes during the manoeuvre. Static contacts get no role.
+- :func:`manoeuvre` rotates U to starboard (clockwise from north, positive angles) for
+  give-way (rules 15-16), head-on (rule 14) and a stand-on vessel whose own action Rule 17
+  now allows; away from the overtaken vessel when overtaking (rule 13); not at all for
+  stand-on. The alteration is at least ``min_alteration_deg`` ("substantial", rule 16) and the
+  smallest step that clears the CPA; give-way for a crossing vessel must also pass astern.
+
+Symmetric encounters (head-on pairs, n vessels converging on one point) cannot deadlock
+on the rule layer: every vessel in them has at least one contact on its starboard bow or dead
+ahead (give-way or head-on), so every vessel turns the same way, to starboard, and the
+symmetric meeting becomes a roundabout.
+
+Geometry: local NED, bearings and headings clockwise from north, relative bearing in (-pi, pi]
+positive to starboard. Distances in settings are disc-edge clearances (as d_CR and sigma).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Literal
+
+import numpy as np
+
+from companion.config import spec
+from companion.obstacle import Obstacle
+from companion.vessel import wrap_pi
+
+Role = Literal["none", "head_on", "give_way", "stand_on", "stand_on_acting", "overtaking", "overtaken"]
+"""Own vessel's role toward one contact.
+
+none: no risk of collision, or a static obstacle (the QP alone handles it). head_on: rule 14,
+both alter to starboard. give_way: rule 15, the contact is on own starboard side; rule 16
+manoeuvre. stand_on: rule 15/17(a)(i), keep course and speed. stand_on_acting: a stand-on or
+overtaken vessel whose give-way vessel has failed to act (rule 17(a)(ii)); turns to starboard.
+overtaking: rule 13, own vessel keeps out of the way of the vessel it overtakes. overtaken:
+the contact overtakes own vessel; stand on as in rule 17.
+"""
+
+MANOEUVRING_ROLES = frozenset({"head_on", "give_way", "stand_on_acting", "overtaking"})
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ColregsSettings:
+    """Config section ``[colregs]``."""
+
+    enabled: bool = spec(True, doc="false: U' = U, every role none")
+    static_speed_mps: float = spec(0.05, unit="m/s", lo=0.0,
+                                   doc="contacts slower than this are static obstacles: no role")
+    head_on_half_angle_deg: float = spec(10.0, unit="deg", lo=0.0, hi=45.0,
+                                         doc="rule 14: contact within this of own bow on a reciprocal course within this")
+    overtaking_abaft_deg: float = spec(112.5, unit="deg", lo=90.0, hi=180.0,
+                                       doc="rule 13: coming up from more than this off the other's bow (22.5 deg abaft the beam)")
+    risk_clearance_m: float = spec(3.0, unit="m", lo=0.0,
+                                   doc="rule 7: risk of collision if the disc clearance at CPA is below this")
+    risk_tcpa_s: float = spec(60.0, unit="s", lo=0.0, lo_open=True,
+                              doc="rule 7: ... and the CPA is within this horizon")
+    clear_separation_m: float = spec(6.0, unit="m", lo=0.0,
+                                     doc="past and clear (role released): range opening and disc separation above this")
+    min_alteration_deg: float = spec(30.0, unit="deg", lo=0.0, hi=90.0,
+                                     doc="rule 16: smallest course alteration, large enough to be readily apparent")
+    max_alteration_deg: float = spec(90.0, unit="deg", lo=0.0, hi=150.0,
+                                     doc="largest course alteration the layer asks for")
+    alteration_step_deg: float = spec(5.0, unit="deg", lo=0.1, hi=45.0,
+                                      doc="search step from min to max alteration")
+    stand_on_patience_s: float = spec(10.0, unit="s", lo=0.0,
+                                      doc="rule 17: time the give-way vessel has to improve the CPA")
+    give_way_improvement_m: float = spec(1.0, unit="m", lo=0.0,
+                                         doc="rule 17: CPA gain over the patience that counts as the other acting")
+    stand_on_act_separation_m: float = spec(2.0, unit="m", lo=0.0,
+                                            doc="rule 17: disc separation below which the stand-on vessel acts anyway")
+
+    def __post_init__(self) -> None:
+        if self.min_alteration_deg > self.max_alteration_deg:
+            raise ValueError("min_alteration_deg must not exceed max_alteration_deg")
+
+
+@dataclass(frozen=True, slots=True)
+class ContactMemory:
+    """What assess remembers of one contact: the latched role, when it began (s), the CPA
+    distance (m, centre to centre) then, and whether Rule 17 own action has been taken."""
+
+    role: Role
+    since_s: float
+    dcpa_at_start_m: float
+    acting: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ColregsMemory:
+    """Per-ident contact memory (read-only mapping; assess returns a new one)."""
+
+    contacts: Mapping[str, ContactMemory] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "contacts", MappingProxyType(dict(self.contacts)))
+
+
+# -- geometry -------------------------------------------------------------------------------
+def cpa(own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray, other_pos_ned_m: np.ndarray,
+        other_vel_ned_mps: np.ndarray) -> tuple[float, float]:
+    """Closest point of approach (dcpa_m, tcpa_s), centre to centre, straight-line motion.
+
+    tcpa_s < 0: the closest approach is past (range opening); dcpa_m is then the present
+    range (the distance at max(tcpa, 0)). No relative motion: tcpa 0, dcpa the present range.
+    """
+    r = np.asarray(other_pos_ned_m, float) - np.asarray(own_pos_ned_m, float)
+    v = np.asarray(other_vel_ned_mps, float) - np.asarray(own_vel_ned_mps, float)
+    vv = float(v @ v)
+    tcpa = 0.0 if vv < 1e-12 else -float(r @ v) / vv
+    d = r + v * max(tcpa, 0.0)
+    return math.hypot(d[0], d[1]), tcpa
+
+
+def bearing_rad(from_pos_ned_m: np.ndarray, to_pos_ned_m: np.ndarray) -> float:
+    """True bearing (rad, clockwise from north) of to_pos seen from from_pos."""
+    return math.atan2(to_pos_ned_m[1] - from_pos_ned_m[1], to_pos_ned_m[0] - from_pos_ned_m[0])
+
+
+def relative_bearing_rad(own_pos_ned_m: np.ndarray, own_heading_rad: float, other_pos_ned_m: np.ndarray) -> float:
+    """Bearing of the other off own bow, in (-pi, pi], positive to starboard."""
+    return wrap_pi(bearing_rad(own_pos_ned_m, other_pos_ned_m) - own_heading_rad)
+
+
+def rotate_starboard(vec_ned: np.ndarray, angle_rad: float) -> np.ndarray:
+    """vec (2,) turned clockwise seen from above (to starboard) by angle_rad; same length."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([c * vec_ned[0] - s * vec_ned[1], s * vec_ned[0] + c * vec_ned[1]])
+
+
+def _course_rad(vel_ned_mps: np.ndarray) -> float:
+    return math.atan2(vel_ned_mps[1], vel_ned_mps[0])
+
+
+# -- one function per rule ------------------------------------------------------------------
+def rule_7_risk_of_collision(settings: ColregsSettings, own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray,
+                             other_pos_ned_m: np.ndarray, other_vel_ned_mps: np.ndarray, radii_sum_m: float) -> bool:
+    """Rule 7: risk exists if the CPA comes within risk_tcpa_s with disc clearance below risk_clearance_m."""
+    dcpa, tcpa = cpa(own_pos_ned_m, own_vel_ned_mps, other_pos_ned_m, other_vel_ned_mps)
+    return 0.0 < tcpa <= settings.risk_tcpa_s and dcpa - radii_sum_m < settings.risk_clearance_m
+
+
+def rule_13_overtaking(settings: ColregsSettings, own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray,
+                       other_pos_ned_m: np.ndarray, other_vel_ned_mps: np.ndarray) -> bool:
+    """Rule 13: own vessel is overtaking the other — it comes up from more than
+    overtaking_abaft_deg off the other's course (22.5 deg abaft her beam), faster, closing."""
+    other_speed = math.hypot(*other_vel_ned_mps)
+    if other_speed <= 0.0 or math.hypot(*own_vel_ned_mps) <= other_speed:
+        return False
+    off_bow = abs(relative_bearing_rad(other_pos_ned_m, _course_rad(other_vel_ned_mps), own_pos_ned_m))
+    r = np.asarray(other_pos_ned_m, float) - np.asarray(own_pos_ned_m, float)
+    closing = float(r @ (np.asarray(other_vel_ned_mps, float) - np.asarray(own_vel_ned_mps, float))) < 0.0
+    return off_bow > math.radians(settings.overtaking_abaft_deg) and closing
+
+
+def rule_14_head_on(settings: ColregsSettings, own_pos_ned_m: np.ndarray, own_heading_rad: float,
+                    other_pos_ned_m: np.ndarray, other_vel_ned_mps: np.ndarray) -> bool:
+    """Rule 14: reciprocal or nearly reciprocal courses, each vessel ahead of the other
+    (all three within head_on_half_angle_deg), so the test gives the same answer from both ships."""
+    tol = math.radians(settings.head_on_half_angle_deg)
+    other_course = _course_rad(other_vel_ned_mps)
+    ahead = abs(relative_bearing_rad(own_pos_ned_m, own_heading_rad, other_pos_ned_m)) <= tol
+    own_ahead_of_other = abs(relative_bearing_rad(other_pos_ned_m, other_course, own_pos_ned_m)) <= tol
+    reciprocal = abs(wrap_pi(other_course - own_heading_rad - math.pi)) <= tol
+    return ahead and own_ahead_of_other and reciprocal
+
+
+def rule_15_crossing(own_pos_ned_m: np.ndarray, own_heading_rad: float,
+                     other_pos_ned_m: np.ndarray) -> Literal["give_way", "stand_on"]:
+    """Rule 15: the vessel with the other on her starboard side keeps out of the way.
+    Dead ahead (bearing 0) counts as starboard: when in doubt, give way."""
+    return "give_way" if relative_bearing_rad(own_pos_ned_m, own_heading_rad, other_pos_ned_m) >= 0.0 else "stand_on"
+
+
+def _alteration_rad(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
+                    other_pos_ned_m: np.ndarray, other_vel_ned_mps: np.ndarray, radii_sum_m: float,
+                    side: int, pass_astern: bool) -> float:
+    """Smallest alteration from min to max (signed by side: +1 starboard, -1 port) whose
+    velocity clears the CPA (and, if pass_astern, leaves own astern of the other at CPA)."""
+    lo, hi, step = (math.radians(a) for a in (settings.min_alteration_deg, settings.max_alteration_deg,
+                                              settings.alteration_step_deg))
+    n = int(math.floor((hi - lo) / step + 1e-9))
+    for a in [lo + i * step for i in range(n + 1)] + [hi]:
+        v = rotate_starboard(desired_vel_ned_mps, side * a)
+        if _clears(settings, v, own_pos_ned_m, other_pos_ned_m, other_vel_ned_mps, radii_sum_m, pass_astern):
+            return side * a
+    return side * hi
+
+
+def _clears(settings: ColregsSettings, v: np.ndarray, own_pos_ned_m: np.ndarray, other_pos_ned_m: np.ndarray,
+            other_vel_ned_mps: np.ndarray, radii_sum_m: float, pass_astern: bool) -> bool:
+    """Own velocity v leaves no risk with the other (opening, beyond the horizon, or CPA
+    clearance reached) and, if pass_astern, keeps own astern of the other at CPA."""
+    other_vel = np.asarray(other_vel_ned_mps, float)
+    dcpa, tcpa = cpa(own_pos_ned_m, v, other_pos_ned_m, other_vel)
+    if tcpa <= 0.0 or tcpa > settings.risk_tcpa_s:
+        return True
+    if dcpa - radii_sum_m < settings.risk_clearance_m:
+        return False
+    if pass_astern:
+        own_rel = (np.asarray(own_pos_ned_m) + v * tcpa) - (np.asarray(other_pos_ned_m) + other_vel * tcpa)
+        return float(own_rel @ other_vel) <= 0.0  # own not ahead of the other's bow at CPA
+    return True
+
+
+def rule_16_give_way(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
+                     other_pos_ned_m: np.ndarray, other_vel_ned_mps: np.ndarray, radii_sum_m: float) -> float:
+    """Rule 16 (with 15): early, substantial alteration to starboard, passing astern of the
+    crossing vessel. Returns the alteration (rad, >= min_alteration_deg, positive = starboard)."""
+    return _alteration_rad(settings, desired_vel_ned_mps, own_pos_ned_m, other_pos_ned_m, other_vel_ned_mps,
+                           radii_sum_m, side=+1, pass_astern=True)
+
+
+def rule_17_stand_on(settings: ColregsSettings, memory: ContactMemory, dcpa_m: float, separation_m: float,
+                     t_s: float) -> bool:
+    """Rule 17: True once own action is allowed — the give-way vessel has not improved the CPA by
+    give_way_improvement_m within stand_on_patience_s, or the disc separation is below
+    stand_on_act_separation_m. Latched by the caller. The action itself is a turn to starboard
+    (17(c): never to port for a vessel on own port side), see :func:`manoeuvre`."""
+    if memory.acting or separation_m < settings.stand_on_act_separation_m:
+        return True
+    failed_to_act = dcpa_m < memory.dcpa_at_start_m + settings.give_way_improvement_m
+    return t_s - memory.since_s >= settings.stand_on_patience_s and failed_to_act
+
+
+# -- classification and manoeuvre -----------------------------------------------------------
+def _classify(settings: ColregsSettings, own_pos: np.ndarray, own_vel: np.ndarray, own_heading_rad: float,
+              ob: Obstacle) -> Role:
+    if rule_13_overtaking(settings, own_pos, own_vel, ob.pos_ned_m, ob.vel_ned_mps):
+        return "overtaking"
+    if rule_13_overtaking(settings, ob.pos_ned_m, ob.vel_ned_mps, own_pos, own_vel):
+        return "overtaken"
+    if rule_14_head_on(settings, own_pos, own_heading_rad, ob.pos_ned_m, ob.vel_ned_mps):
+        return "head_on"
+    return rule_15_crossing(own_pos, own_heading_rad, ob.pos_ned_m)
+
+
+def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.ndarray,
+           own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle], t_s: float,
+           *, own_disc_radius_m: float = 0.0) -> tuple[dict[str, Role], ColregsMemory]:
+    """Roles of own vessel toward every obstacle, and the memory for the next cycle.
+
+    A contact with risk of collision (rule 7) is classified once (13 before 14 before 15) and
+    keeps that role until past and clear; contacts no longer listed are forgotten.
+    """
+    own_pos = np.asarray(own_pos_ned_m, float)
+    own_vel = np.asarray(own_vel_ned_mps, float)
+    roles: dict[str, Role] = {}
+    kept: dict[str, ContactMemory] = {}
+    for ob in obstacles:
+        roles[ob.ident] = "none"
+        if not settings.enabled or ob.speed_mps < settings.static_speed_mps:
+            continue
+        radii = own_disc_radius_m + ob.disc_radius_m
+        r = ob.pos_ned_m - own_pos
+        separation = math.hypot(r[0], r[1]) - radii
+        dcpa, tcpa = cpa(own_pos, own_vel, ob.pos_ned_m, ob.vel_ned_mps)
+        prior = memory.contacts.get(ob.ident)
+        if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
+            continue  # past and clear: released
+        if prior is None:
+            if not rule_7_risk_of_collision(settings, own_pos, own_vel, ob.pos_ned_m, ob.vel_ned_mps, radii):
+                continue
+            prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
+        if prior.role in ("stand_on", "overtaken") and not prior.acting:
+            if rule_17_stand_on(settings, prior, dcpa, separation, t_s):
+                prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, acting=True)
+        kept[ob.ident] = prior
+        roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
+    return roles, ColregsMemory(kept)
+
+
+def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
+              own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle],
+              roles: Mapping[str, Role], *, own_disc_radius_m: float = 0.0) -> np.ndarray:
+    """U' (2,): desired_vel rotated for the rules, same speed (the cap of U is kept).
+
+    Each manoeuvring contact asks for an alteration; any starboard request wins and the
+    largest is taken (starboard is the common direction of every rule); only when all requests
+    are to port (overtaking a vessel that is on own starboard bow) the largest port one.
+    own_vel_ned_mps is unused today (the candidate velocities are rotations of U), kept so the
+    signature matches assess.
+    """
+    del own_vel_ned_mps
+    desired = np.asarray(desired_vel_ned_mps, float)
+    if not settings.enabled or math.hypot(*desired) < 1e-9:
+        return desired.copy()
+    own_pos = np.asarray(own_pos_ned_m, float)
+    requests = []
+    for ob in obstacles:
+        role = roles.get(ob.ident, "none")
+        if role not in MANOEUVRING_ROLES:
+            continue
+        radii = own_disc_radius_m + ob.disc_radius_m
+        if role == "give_way":
+            a = rule_16_give_way(settings, desired, own_pos, ob.pos_ned_m, ob.vel_ned_mps, radii)
+        elif role == "overtaking":
+            side = +1 if relative_bearing_rad(own_pos, own_heading_rad, ob.pos_ned_m) <= 0.0 else -1
+            a = _alteration_rad(settings, desired, own_pos, ob.pos_ned_m, ob.vel_ned_mps, radii, side, False)
+        else:  # head_on (rule 14) and stand_on_acting (rule 17(c)): starboard
+            a = _alteration_rad(settings, desired, own_pos, ob.pos_ned_m, ob.vel_ned_mps, radii, +1, False)
+        requests.append(a)
+    if not requests:
+        return desired.copy()
+    starboard = [a for a in requests if a > 0.0]
+    angle = max(starboard) if starboard else min(requests)
+    return rotate_starboard(desired, angle)

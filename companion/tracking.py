@@ -1,0 +1,310 @@
+"""Traffic tracks from AIS and peer telemetry: one constant-velocity Kalman filter per contact.
+
+State per contact is x = [n, e, v_n, v_e] (local NED, m and m/s) with covariance P (4, 4).
+The process model is constant velocity driven by continuous white acceleration noise of
+spectral density q (``accel_psd_m2ps3``), discretised exactly (filterpy's
+``Q_continuous_white_noise``). Each report is applied at its own source timestamp.
+
+- Gating: the Mahalanobis distance of the innovation (position, plus velocity when the report
+  has it) against chi2(gate_probability, dof = measurement size). A gated report is not
+  applied; ``reinit_after`` consecutive gated reports that agree with one another (each passes
+  the gate of a candidate filter started from the first of them) replace the track.
+- Out of order: the last ``history_length`` reports are kept with the state before each; a
+  report older than the newest one is slotted in by restoring the state before it and
+  replaying the later reports. A report older than the whole history is dropped (``too_old``).
+- Duplicates: a report whose timestamp matches one already in the history is dropped.
+- Output: :meth:`Tracker.obstacles_at` predicts every track to the control time without
+  changing it, and enlarges the disc to R + k * sigma_pos, sigma_pos = sqrt(max eigenvalue of
+  P_pos), so that the QP's disc constraints (paper eq. 8-10) hold for the true position with
+  the probability that k buys (2-D Gaussian: 1 - exp(-k^2 / 2), 86 % for k = 2).
+
+The filter arithmetic is filterpy's functional ``predict``/``update`` (Joseph form) over
+immutable (x, P) snapshots: replay needs the state before each report, and reports differ in
+size (with or without velocity), which one fixed-size ``KalmanFilter`` object does not allow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+from scipy.stats import chi2
+
+from companion.config import spec
+from companion.obstacle import Obstacle
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrackingSettings:
+    """Config section ``[tracking]``."""
+
+    accel_psd_m2ps3: float = spec(0.02, unit="m^2/s^3", lo=0.0, lo_open=True,
+                                  doc="spectral density q of the white acceleration driving each track")
+    default_pos_sigma_m: float = spec(3.0, unit="m", lo=0.0, lo_open=True,
+                                      doc="position noise (1 sigma, per axis) of a report that gives none")
+    default_vel_sigma_mps: float = spec(0.3, unit="m/s", lo=0.0, lo_open=True,
+                                        doc="velocity noise (1 sigma, per axis) of a report that gives none")
+    initial_vel_sigma_mps: float = spec(3.0, unit="m/s", lo=0.0, lo_open=True,
+                                        doc="velocity prior (1 sigma) of a track started from a position only")
+    gate_probability: float = spec(0.9999, lo=0.5, hi=0.999999,
+                                   doc="chi2 probability of the innovation gate")
+    expiry_s: float = spec(30.0, unit="s", lo=0.0, lo_open=True,
+                           doc="a contact silent for longer than this is dropped")
+    disc_sigma_factor: float = spec(2.0, lo=0.0, hi=10.0,
+                                    doc="k in disc = R + k * sigma_pos")
+    reinit_after: int = spec(3, lo=2, hi=100,
+                             doc="consecutive mutually consistent gated reports that restart a track")
+    history_length: int = spec(8, lo=1, hi=1000,
+                               doc="reports kept per track for duplicate detection and out-of-order replay")
+    duplicate_tolerance_s: float = spec(1e-3, unit="s", lo=0.0,
+                                        doc="reports this close in time to a kept one are duplicates")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Report:
+    """One position report of one contact, in local NED at its source timestamp.
+
+    ident: stable contact name, e.g. ``"mmsi:235012345"`` or ``"sysid:2"``. pos_ned_m (2,);
+    vel_ned_mps (2,) or None (AIS: from COG/SOG, see :func:`cog_sog_velocity`). Noise: pos_sigma_m
+    and vel_sigma_mps are 1-sigma per axis (None: the settings' defaults); vel_cov_ned_mps2 (2, 2),
+    when given, replaces vel_sigma_mps (COG/SOG noise is not isotropic).
+    """
+
+    ident: str
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_mps: np.ndarray | None
+    disc_radius_m: float
+    hull_radius_m: float
+    pos_sigma_m: float | None = None
+    vel_sigma_mps: float | None = None
+    vel_cov_ned_mps2: np.ndarray | None = None
+
+
+def cog_sog_velocity(cog_rad: float, sog_mps: float, cog_sigma_rad: float,
+                     sog_sigma_mps: float) -> tuple[np.ndarray, np.ndarray]:
+    """NED velocity (2,) and its covariance (2, 2) from course and speed over ground.
+
+    First-order propagation: along-track variance sog_sigma^2, cross-track (sog * cog_sigma)^2.
+    """
+    c, s = math.cos(cog_rad), math.sin(cog_rad)
+    vel = np.array([sog_mps * c, sog_mps * s])
+    jac = np.array([[c, -sog_mps * s], [s, sog_mps * c]])  # d(v_n, v_e) / d(sog, cog)
+    cov = jac @ np.diag([sog_sigma_mps**2, cog_sigma_rad**2]) @ jac.T
+    return vel, cov
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerCounters:
+    """Diagnostics since the tracker was made. ``out_of_order`` counts reports slotted in by
+    replay (they are also ``accepted``); ``too_old`` those older than the kept history."""
+
+    accepted: int = 0
+    duplicates: int = 0
+    out_of_order: int = 0
+    too_old: int = 0
+    gated: int = 0
+    reinitialised: int = 0
+    expired: int = 0
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _Snapshot:
+    """A report and the track state (time, x, P) just before it was applied (None: it began the track)."""
+
+    report: Report
+    t_before_s: float | None
+    x_before: np.ndarray | None
+    p_before: np.ndarray | None
+
+
+@dataclass(slots=True, eq=False)
+class _Track:
+    t_s: float
+    x: np.ndarray
+    p: np.ndarray
+    last: Report
+    history: deque = field(default_factory=deque)
+    candidate: _Track | None = None
+    candidate_count: int = 0
+
+
+def transition(dt_s: float) -> np.ndarray:
+    """Constant-velocity transition F(dt) (4, 4) for x = [n, e, v_n, v_e]."""
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt_s
+    return f
+
+
+def process_noise(dt_s: float, accel_psd_m2ps3: float) -> np.ndarray:
+    """Exact discrete Q(dt) (4, 4) of white acceleration noise, per axis q [[dt^3/3, dt^2/2], [dt^2/2, dt]]."""
+    return Q_continuous_white_noise(dim=2, dt=abs(dt_s), spectral_density=accel_psd_m2ps3,
+                                    block_size=2, order_by_dim=False)
+
+
+def predict_state(x: np.ndarray, p: np.ndarray, dt_s: float, accel_psd_m2ps3: float) -> tuple[np.ndarray, np.ndarray]:
+    """(x, P) predicted by dt_s (negative dt extrapolates back, still adding |dt| of noise)."""
+    return kf_predict(x, p, F=transition(dt_s), Q=process_noise(dt_s, accel_psd_m2ps3))
+
+
+class Tracker:
+    """Traffic tracks keyed by report ident; see the module docstring for the rules."""
+
+    def __init__(self, settings: TrackingSettings):
+        self.settings = settings
+        self._tracks: dict[str, _Track] = {}
+        self._counts = dict.fromkeys(TrackerCounters.__slots__, 0)
+
+    @property
+    def counters(self) -> TrackerCounters:
+        return TrackerCounters(**self._counts)
+
+    @property
+    def idents(self) -> list[str]:
+        return sorted(self._tracks)
+
+    def __len__(self) -> int:
+        return len(self._tracks)
+
+    def state(self, ident: str) -> tuple[float, np.ndarray, np.ndarray]:
+        """(t_s, x (4,), P (4, 4)) of one track at its last report (copies)."""
+        tr = self._tracks[ident]
+        return tr.t_s, tr.x.copy(), tr.p.copy()
+
+    # -- measurement model ------------------------------------------------------------------
+    def _measurement(self, r: Report) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = self.settings
+        pos_var = (s.default_pos_sigma_m if r.pos_sigma_m is None else r.pos_sigma_m) ** 2
+        if r.vel_ned_mps is None:
+            return np.asarray(r.pos_ned_m, float), np.eye(2, 4), pos_var * np.eye(2)
+        if r.vel_cov_ned_mps2 is not None:
+            vel_cov = np.asarray(r.vel_cov_ned_mps2, float)
+        else:
+            vel_cov = (s.default_vel_sigma_mps if r.vel_sigma_mps is None else r.vel_sigma_mps) ** 2 * np.eye(2)
+        cov = np.zeros((4, 4))
+        cov[:2, :2] = pos_var * np.eye(2)
+        cov[2:, 2:] = vel_cov
+        z = np.concatenate([np.asarray(r.pos_ned_m, float), np.asarray(r.vel_ned_mps, float)])
+        return z, np.eye(4), cov
+
+    def _initial(self, r: Report) -> tuple[np.ndarray, np.ndarray]:
+        z, h, cov = self._measurement(r)
+        x = np.zeros(4)
+        p = np.zeros((4, 4))
+        x[:2] = z[:2]
+        p[:2, :2] = cov[:2, :2]
+        if h.shape[0] == 4:
+            x[2:] = z[2:]
+            p[2:, 2:] = cov[2:, 2:]
+        else:
+            p[2:, 2:] = self.settings.initial_vel_sigma_mps ** 2 * np.eye(2)
+        return x, p
+
+    def _gate_and_update(self, t_s: float, x: np.ndarray, p: np.ndarray, r: Report, *, gate: bool = True
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Predict (x, P) from t_s to r.t_s and apply r; None if gated."""
+        x, p = predict_state(x, p, r.t_s - t_s, self.settings.accel_psd_m2ps3)
+        z, h, cov = self._measurement(r)
+        if gate:
+            y = z - h @ x
+            s_mat = h @ p @ h.T + cov
+            d2 = float(y @ np.linalg.solve(s_mat, y))
+            if d2 > chi2.ppf(self.settings.gate_probability, df=len(z)):
+                return None
+        return kf_update(x, p, z, cov, h)
+
+    def _new_track(self, r: Report) -> _Track:
+        x, p = self._initial(r)
+        tr = _Track(t_s=r.t_s, x=x, p=p, last=r, history=deque(maxlen=self.settings.history_length))
+        tr.history.append(_Snapshot(r, None, None, None))
+        return tr
+
+    # -- public -----------------------------------------------------------------------------
+    def update(self, report: Report) -> bool:
+        """Apply one report; True if it now shapes the track (accepted, slotted in, or restarted it)."""
+        tr = self._tracks.get(report.ident)
+        if tr is None:
+            self._tracks[report.ident] = self._new_track(report)
+            self._counts["accepted"] += 1
+            return True
+        tol = self.settings.duplicate_tolerance_s
+        if any(abs(snap.report.t_s - report.t_s) <= tol for snap in tr.history):
+            self._counts["duplicates"] += 1
+            return False
+        if report.t_s < tr.t_s:
+            return self._out_of_order(tr, report)
+        result = self._gate_and_update(tr.t_s, tr.x, tr.p, report)
+        if result is None:
+            return self._gated(tr, report)
+        tr.history.append(_Snapshot(report, tr.t_s, tr.x, tr.p))
+        tr.t_s, (tr.x, tr.p), tr.last = report.t_s, result, report
+        tr.candidate, tr.candidate_count = None, 0
+        self._counts["accepted"] += 1
+        return True
+
+    def _out_of_order(self, tr: _Track, r: Report) -> bool:
+        later = [i for i, snap in enumerate(tr.history) if snap.report.t_s > r.t_s]
+        k = later[0]
+        snap = tr.history[k]
+        if snap.t_before_s is None or snap.t_before_s > r.t_s:
+            self._counts["too_old"] += 1
+            return False
+        result = self._gate_and_update(snap.t_before_s, snap.x_before, snap.p_before, r)
+        if result is None:
+            self._counts["gated"] += 1
+            return False
+        replay = [s.report for s in list(tr.history)[k:]]
+        kept = list(tr.history)[:k]
+        t_s, (x, p) = r.t_s, result
+        new_hist = kept + [_Snapshot(r, snap.t_before_s, snap.x_before, snap.p_before)]
+        for rep in replay:  # already accepted once: re-applied without the gate
+            new_hist.append(_Snapshot(rep, t_s, x, p))
+            x, p = self._gate_and_update(t_s, x, p, rep, gate=False)
+            t_s = rep.t_s
+        tr.history = deque(new_hist, maxlen=self.settings.history_length)
+        tr.t_s, tr.x, tr.p = t_s, x, p
+        self._counts["out_of_order"] += 1
+        self._counts["accepted"] += 1
+        return True
+
+    def _gated(self, tr: _Track, r: Report) -> bool:
+        self._counts["gated"] += 1
+        cand = tr.candidate
+        upd = None if cand is None else self._gate_and_update(cand.t_s, cand.x, cand.p, r)
+        if upd is None:
+            tr.candidate, tr.candidate_count = self._new_track(r), 1
+        else:
+            cand.history.append(_Snapshot(r, cand.t_s, cand.x, cand.p))
+            cand.t_s, (cand.x, cand.p), cand.last = r.t_s, upd, r
+            tr.candidate_count += 1
+        if tr.candidate_count < self.settings.reinit_after:
+            return False
+        self._tracks[r.ident] = tr.candidate
+        self._counts["reinitialised"] += 1
+        return True
+
+    def obstacles_at(self, t_s: float) -> list[Obstacle]:
+        """Every track predicted to t_s (tracks unchanged), disc enlarged by k * sigma_pos; sorted by ident."""
+        out = []
+        k = self.settings.disc_sigma_factor
+        for ident in sorted(self._tracks):
+            tr = self._tracks[ident]
+            x, p = predict_state(tr.x, tr.p, t_s - tr.t_s, self.settings.accel_psd_m2ps3)
+            sigma = math.sqrt(max(float(np.linalg.eigvalsh(p[:2, :2])[-1]), 0.0))
+            out.append(Obstacle(ident=ident, pos_ned_m=x[:2].copy(), vel_ned_mps=x[2:].copy(),
+                                disc_radius_m=tr.last.disc_radius_m + k * sigma,
+                                hull_radius_m=tr.last.hull_radius_m, pos_sigma_m=sigma))
+        return out
+
+    def expire(self, t_s: float) -> list[str]:
+        """Drop contacts whose last report is older than t_s - expiry_s; returns their idents."""
+        gone = sorted(i for i, tr in self._tracks.items() if t_s - tr.t_s > self.settings.expiry_s)
+        for ident in gone:
+            del self._tracks[ident]
+        self._counts["expired"] += len(gone)
+        return gone

@@ -1,0 +1,290 @@
+"""COLREGs rule layer: each rule against hand-made geometries, hysteresis, manoeuvre, Rule 17."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import ConfigError, from_mapping
+from companion.guidance.colregs import (ColregsMemory, ColregsSettings, ContactMemory, assess, cpa, manoeuvre,
+                                        relative_bearing_rad, rotate_starboard, rule_7_risk_of_collision,
+                                        rule_13_overtaking, rule_14_head_on, rule_15_crossing, rule_16_give_way,
+                                        rule_17_stand_on)
+from companion.obstacle import Obstacle
+
+S = ColregsSettings()
+NORTH = 0.0
+ORIGIN = np.zeros(2)
+
+
+def vel(course_deg, speed_mps=1.0):
+    c = math.radians(course_deg)
+    return np.array([speed_mps * math.cos(c), speed_mps * math.sin(c)])
+
+
+def contact(ident, pos, velocity, disc=1.0):
+    return Obstacle(ident, np.asarray(pos, float), np.asarray(velocity, float), disc, 0.5)
+
+
+def course_change_deg(before, after):
+    """Signed course change (deg), positive clockwise from north (to starboard)."""
+    d = math.atan2(after[1], after[0]) - math.atan2(before[1], before[0])
+    return math.degrees(math.atan2(math.sin(d), math.cos(d)))
+
+
+# -- geometry ---------------------------------------------------------------------------------
+def test_that_cpa_matches_a_hand_calculation_for_a_right_angle_crossing():
+    # own at origin going north 1 m/s; other 20 m east and 10 m north going west 2 m/s.
+    # relative position r = (10, 20), relative velocity v = (-1, -2): r.v = -50, |v|^2 = 5,
+    # tcpa = 10 s, r + 10 v = (0, 0): a collision course.
+    dcpa, tcpa = cpa(ORIGIN, vel(0), np.array([10.0, 20.0]), vel(270, 2.0))
+    assert tcpa == pytest.approx(10.0)
+    assert dcpa == pytest.approx(0.0, abs=1e-9)
+    # shift the other 5 m north: r = (15, 20), r.v = -55, tcpa = 11, r + 11 v = (4, -2)
+    dcpa, tcpa = cpa(ORIGIN, vel(0), np.array([15.0, 20.0]), vel(270, 2.0))
+    assert tcpa == pytest.approx(11.0)
+    assert dcpa == pytest.approx(math.hypot(4.0, -2.0))
+
+
+def test_that_cpa_past_reports_negative_tcpa_and_the_present_range():
+    dcpa, tcpa = cpa(ORIGIN, vel(0), np.array([-10.0, 3.0]), vel(180))
+    assert tcpa == pytest.approx(-5.0)
+    assert dcpa == pytest.approx(math.hypot(10.0, 3.0))
+    assert cpa(ORIGIN, vel(0), np.array([5.0, 5.0]), vel(0)) == (pytest.approx(math.hypot(5, 5)), 0.0)
+
+
+def test_that_relative_bearing_is_positive_to_starboard():
+    assert relative_bearing_rad(ORIGIN, NORTH, np.array([0.0, 10.0])) == pytest.approx(math.pi / 2)
+    assert relative_bearing_rad(ORIGIN, NORTH, np.array([0.0, -10.0])) == pytest.approx(-math.pi / 2)
+    # heading east, a contact due south is on the starboard beam
+    assert relative_bearing_rad(ORIGIN, math.pi / 2, np.array([-10.0, 0.0])) == pytest.approx(math.pi / 2)
+    np.testing.assert_allclose(rotate_starboard(np.array([1.0, 0.0]), math.pi / 2), [0.0, 1.0], atol=1e-12)
+
+
+# -- rules ------------------------------------------------------------------------------------
+def test_that_rule_7_sees_risk_on_a_collision_course_and_not_on_a_wide_pass_or_a_distant_one():
+    other_pos, other_vel = np.array([10.0, 20.0]), vel(270, 2.0)
+    assert rule_7_risk_of_collision(S, ORIGIN, vel(0), other_pos, other_vel, radii_sum_m=2.0)
+    assert not rule_7_risk_of_collision(S, ORIGIN, vel(0), other_pos + [30.0, 0.0], other_vel, radii_sum_m=2.0)
+    far = ColregsSettings(risk_tcpa_s=5.0)  # the same collision course, but the CPA is 10 s away
+    assert not rule_7_risk_of_collision(far, ORIGIN, vel(0), other_pos, other_vel, radii_sum_m=2.0)
+
+
+def test_that_rule_14_finds_head_on_at_zero_bearing_on_a_reciprocal_course_only():
+    assert rule_14_head_on(S, ORIGIN, NORTH, np.array([30.0, 0.0]), vel(180))
+    assert rule_14_head_on(S, ORIGIN, NORTH, np.array([30.0, 2.0]), vel(185))  # within 10 deg
+    assert not rule_14_head_on(S, ORIGIN, NORTH, np.array([30.0, 0.0]), vel(150))  # not reciprocal
+    assert not rule_14_head_on(S, ORIGIN, NORTH, np.array([30.0, 0.0]), vel(0))  # same course ahead
+    assert not rule_14_head_on(S, ORIGIN, NORTH, np.array([-30.0, 0.0]), vel(180))  # astern, opening
+
+
+def test_that_rule_15_makes_own_vessel_give_way_to_starboard_traffic_and_stand_on_to_port_traffic():
+    assert rule_15_crossing(ORIGIN, NORTH, np.array([10.0, 20.0])) == "give_way"
+    assert rule_15_crossing(ORIGIN, NORTH, np.array([10.0, -20.0])) == "stand_on"
+
+
+def test_that_rule_13_overtaking_needs_abaft_the_beam_and_more_speed():
+    ahead_slow = np.array([20.0, 1.0]), vel(0, 0.5)
+    assert rule_13_overtaking(S, ORIGIN, vel(0, 1.5), *ahead_slow)
+    assert not rule_13_overtaking(S, ORIGIN, vel(0, 0.4), *ahead_slow)  # slower: not coming up
+    # the other at the origin heading north; own 20 m off at 135 deg off its bow (abaft
+    # 112.5 deg) is overtaking, and at 100 deg off its bow (forward of 112.5) it is crossing
+    assert rule_13_overtaking(S, 20.0 * vel(135), vel(-20, 1.5), ORIGIN, vel(0, 0.5))
+    assert not rule_13_overtaking(S, 20.0 * vel(100), vel(-80, 1.5), ORIGIN, vel(0, 0.5))
+    # and the other way round: the slow vessel is overtaken, not overtaking
+    assert not rule_13_overtaking(S, *ahead_slow, ORIGIN, vel(0, 1.5))
+
+
+def test_that_rule_16_alters_substantially_to_starboard_and_passes_astern_of_the_crossing_vessel():
+    other_pos, other_vel = np.array([10.0, 20.0]), vel(270, 2.0)
+    desired = vel(0)
+    a = rule_16_give_way(S, desired, ORIGIN, other_pos, other_vel, radii_sum_m=2.0)
+    assert math.radians(S.min_alteration_deg) <= a <= math.radians(S.max_alteration_deg)
+    v = rotate_starboard(desired, a)
+    dcpa, tcpa = cpa(ORIGIN, v, other_pos, other_vel)
+    assert tcpa <= 0.0 or dcpa - 2.0 >= S.risk_clearance_m
+    own_at_cpa = v * tcpa
+    other_at_cpa = other_pos + other_vel * tcpa
+    assert float((own_at_cpa - other_at_cpa) @ other_vel) <= 0.0  # astern of the other
+    # brute force: no smaller alteration on the search grid clears the CPA astern
+    step = math.radians(S.alteration_step_deg)
+    for smaller in np.arange(math.radians(S.min_alteration_deg), a - 1e-9, step):
+        vs = rotate_starboard(desired, smaller)
+        d, t = cpa(ORIGIN, vs, other_pos, other_vel)
+        astern = float((vs * t - other_pos - other_vel * t) @ other_vel) <= 0.0
+        assert not (d - 2.0 >= S.risk_clearance_m and astern)
+
+
+def test_that_rule_17_allows_own_action_only_after_the_give_way_vessel_fails_to_act():
+    mem = ContactMemory("stand_on", since_s=0.0, dcpa_at_start_m=1.0)
+    assert not rule_17_stand_on(S, mem, dcpa_m=1.0, separation_m=20.0, t_s=S.stand_on_patience_s - 1.0)
+    assert rule_17_stand_on(S, mem, dcpa_m=1.0, separation_m=20.0, t_s=S.stand_on_patience_s + 1.0)
+    improved = 1.0 + S.give_way_improvement_m + 0.5
+    assert not rule_17_stand_on(S, mem, dcpa_m=improved, separation_m=20.0, t_s=S.stand_on_patience_s + 1.0)
+    assert rule_17_stand_on(S, mem, dcpa_m=improved, separation_m=S.stand_on_act_separation_m - 0.1, t_s=1.0)
+
+
+# -- assess and manoeuvre ---------------------------------------------------------------------
+def roles_for(own_pos, own_vel, heading, contacts, t_s=0.0, memory=ColregsMemory()):
+    return assess(S, memory, own_pos, own_vel, heading, contacts, t_s)
+
+
+def test_that_assess_gives_the_textbook_roles_and_none_to_static_or_safe_contacts():
+    contacts = [
+        contact("head", [30.0, 0.0], vel(180)),
+        contact("stbd", [10.0, 20.0], vel(270, 2.0)),
+        contact("port", [10.0, -20.0], vel(90, 2.0)),
+        contact("slow_ahead", [10.0, 0.5], vel(0, 0.3)),
+        contact("buoy", [15.0, 0.0], np.array([0.01, 0.0])),
+        contact("far", [10.0, 200.0], vel(0)),
+    ]
+    roles, memory = roles_for(ORIGIN, vel(0), NORTH, contacts)
+    assert roles == {"head": "head_on", "stbd": "give_way", "port": "stand_on", "slow_ahead": "overtaking",
+                     "buoy": "none", "far": "none"}
+    assert set(memory.contacts) == {"head", "stbd", "port", "slow_ahead"}
+    roles, _ = roles_for(np.array([10.0, 0.5]), vel(0, 0.3), NORTH, [contact("fast_astern", [0.0, 0.0], vel(0))])
+    assert roles == {"fast_astern": "overtaken"}
+
+
+def test_that_a_role_is_held_across_small_geometry_changes_until_past_and_clear():
+    # head-on: 5 deg off the bow on the reciprocal course
+    other = contact("x", 30.0 * vel(5), vel(180))
+    roles, memory = roles_for(ORIGIN, vel(0), NORTH, [other])
+    assert roles["x"] == "head_on"
+    # three seconds later the other has yawed 15 deg: a fresh look calls it a crossing ...
+    later = contact("x", 25.0 * vel(5), vel(195))
+    fresh, _ = roles_for(ORIGIN, vel(0), NORTH, [later], t_s=3.0)
+    assert fresh["x"] == "give_way"
+    # ... but the latched role stays head-on
+    held, memory = roles_for(ORIGIN, vel(0), NORTH, [later], t_s=3.0, memory=memory)
+    assert held["x"] == "head_on"
+    # passing close (opening but within clear_separation_m): still held
+    passing = contact("x", np.array([-3.0, 6.0]), vel(180))
+    held, memory = roles_for(ORIGIN, vel(0), NORTH, [passing], t_s=20.0, memory=memory)
+    assert held["x"] == "head_on"
+    # past and clear: released
+    clear = contact("x", np.array([-20.0, 6.0]), vel(180))
+    released, memory = roles_for(ORIGIN, vel(0), NORTH, [clear], t_s=40.0, memory=memory)
+    assert released["x"] == "none" and "x" not in memory.contacts
+
+
+def test_that_manoeuvre_turns_to_starboard_for_give_way_and_head_on_and_holds_for_stand_on():
+    desired = vel(0, 1.2)
+    cases = {"give_way": contact("c", [10.0, 20.0], vel(270, 2.0)),
+             "head_on": contact("c", [30.0, 0.0], vel(180)),
+             "stand_on": contact("c", [10.0, -20.0], vel(90, 2.0))}
+    for expected_role, ob in cases.items():
+        roles, _ = roles_for(ORIGIN, vel(0), NORTH, [ob])
+        assert roles["c"] == expected_role
+        u = manoeuvre(S, desired, ORIGIN, vel(0), NORTH, [ob], roles)
+        assert math.hypot(*u) == pytest.approx(1.2)  # same speed cap
+        turn = course_change_deg(desired, u)
+        if expected_role == "stand_on":
+            assert turn == pytest.approx(0.0)
+        else:
+            assert S.min_alteration_deg - 1e-9 <= turn <= S.max_alteration_deg + 1e-9
+
+
+def test_that_a_stand_on_vessel_turns_to_starboard_only_after_the_give_way_vessel_fails_to_act():
+    # the other comes from port on a collision course and holds it (fails to give way)
+    own_pos, own_vel = ORIGIN, vel(0)
+    other_at = lambda t: np.array([20.0, -20.0]) + vel(90) * t  # noqa: E731
+    memory, turns = ColregsMemory(), []
+    for t in np.arange(0.0, 14.0, 1.0):
+        own_pos = vel(0) * t
+        obs = [contact("p", other_at(t), vel(90))]
+        roles, memory = assess(S, memory, own_pos, own_vel, NORTH, obs, float(t))
+        u = manoeuvre(S, vel(0), own_pos, own_vel, NORTH, obs, roles)
+        turns.append((t, roles["p"], course_change_deg(vel(0), u)))
+    for t, role, turn in turns:
+        if t < S.stand_on_patience_s:
+            assert role == "stand_on" and turn == pytest.approx(0.0)
+        else:
+            assert role == "stand_on_acting" and turn >= S.min_alteration_deg - 1e-9  # starboard, never port
+
+
+def test_that_a_stand_on_vessel_keeps_course_when_the_give_way_vessel_does_act():
+    memory = ColregsMemory()
+    for t in np.arange(0.0, 14.0, 1.0):
+        own_pos = vel(0) * t
+        # the other gives way: it turns to starboard (south of east) at t = 1 and so passes astern
+        other_pos = np.array([20.0, -20.0]) + (vel(90) * t if t < 1 else vel(90) + vel(150) * (t - 1))
+        other_vel = vel(90) if t < 1 else vel(150)
+        obs = [contact("p", other_pos, other_vel)]
+        roles, memory = assess(S, memory, own_pos, vel(0), NORTH, obs, float(t))
+        assert roles["p"] == "stand_on" if t == 0.0 else roles["p"] in ("stand_on", "none")
+        assert course_change_deg(vel(0), manoeuvre(S, vel(0), own_pos, vel(0), NORTH, obs, roles)) == 0.0
+
+
+def test_that_every_vessel_of_a_symmetric_eight_way_circle_swap_turns_to_starboard():
+    n, radius = 8, 20.0
+    pos = [radius * vel(360.0 * i / n) for i in range(n)]
+    v = [-p / radius for p in pos]  # 1 m/s toward the centre
+    for i in range(n):
+        others = [contact(f"v{j}", pos[j], v[j]) for j in range(n) if j != i]
+        heading = math.atan2(v[i][1], v[i][0])
+        roles, _ = assess(S, ColregsMemory(), pos[i], v[i], heading, others, 0.0)
+        assert roles[f"v{(i + n // 2) % n}"] == "head_on"
+        assert sorted(roles.values()).count("give_way") == 3
+        u = manoeuvre(S, v[i], pos[i], v[i], heading, others, roles)
+        assert course_change_deg(v[i], u) >= S.min_alteration_deg - 1e-9
+
+
+def test_that_the_rule_layer_alone_resolves_an_eight_vessel_circle_swap_without_deadlock():
+    # point-mass vessels that fly U' exactly (no QP beneath): the starboard roundabout must
+    # bring all eight to the far side with their 1.5 m discs apart (measured minimum 3.0 m)
+    n, radius, speed, disc, dt = 8, 20.0, 0.5, 1.5, 0.25
+    pos = [radius * vel(360.0 * i / n) for i in range(n)]
+    target = [-p for p in pos]
+    velocity = [(t - p) / np.linalg.norm(t - p) * speed for p, t in zip(pos, target)]
+    memory = [ColregsMemory() for _ in range(n)]
+    min_separation = math.inf
+    for k in range(int(120.0 / dt)):
+        new = []
+        for i in range(n):
+            to_target = target[i] - pos[i]
+            dist = np.linalg.norm(to_target)
+            u = to_target / dist * min(speed, dist) if dist > 1e-9 else np.zeros(2)
+            others = [Obstacle(f"v{j}", pos[j], velocity[j], disc, 1.0) for j in range(n) if j != i]
+            heading = math.atan2(velocity[i][1], velocity[i][0])
+            roles, memory[i] = assess(S, memory[i], pos[i], velocity[i], heading, others, k * dt,
+                                      own_disc_radius_m=disc)
+            new.append(manoeuvre(S, u, pos[i], velocity[i], heading, others, roles, own_disc_radius_m=disc))
+        velocity = [v if np.linalg.norm(v) > 1e-6 else velocity[i] * 1e-6 for i, v in enumerate(new)]
+        pos = [p + dt * v for p, v in zip(pos, new)]
+        min_separation = min(min_separation, min(np.linalg.norm(pos[i] - pos[j]) - 2 * disc
+                                                 for i in range(n) for j in range(i + 1, n)))
+    assert min_separation > 0.0
+    assert all(np.linalg.norm(p - t) < 1.0 for p, t in zip(pos, target))
+
+
+def test_that_every_vessel_of_paper_case_2_gets_a_starboard_bias():
+    start = [np.array(p, float) for p in ([0, 0], [0, 30], [0, 15], [30, 15])]
+    target = [np.array(p, float) for p in ([30, 30], [30, 0], [30, 15], [0, 15])]
+    vels = [(t - s) / np.linalg.norm(t - s) for s, t in zip(start, target)]
+    settings = ColregsSettings(risk_clearance_m=3.0)
+    for i in range(4):
+        others = [Obstacle(f"c{j}", start[j], vels[j], 3.5, 2.0) for j in range(4) if j != i]
+        heading = math.atan2(vels[i][1], vels[i][0])
+        roles, _ = assess(settings, ColregsMemory(), start[i], vels[i], heading, others, 0.0, own_disc_radius_m=3.5)
+        u = manoeuvre(settings, vels[i], start[i], vels[i], heading, others, roles, own_disc_radius_m=3.5)
+        assert course_change_deg(vels[i], u) > 0.0, (i, roles)
+
+
+def test_that_disabled_rules_give_no_roles_and_leave_u_unchanged():
+    off = ColregsSettings(enabled=False)
+    ob = [contact("c", [30.0, 0.0], vel(180))]
+    roles, memory = assess(off, ColregsMemory(), ORIGIN, vel(0), NORTH, ob, 0.0)
+    assert roles == {"c": "none"} and not memory.contacts
+    np.testing.assert_array_equal(manoeuvre(off, vel(0), ORIGIN, vel(0), NORTH, ob, {"c": "head_on"}), vel(0))
+
+
+def test_that_colregs_settings_load_from_a_table_and_reject_bad_values():
+    s = from_mapping(ColregsSettings, {"risk_clearance_m": 5.0}, source="companion.toml", prefix="colregs")
+    assert s.risk_clearance_m == 5.0
+    with pytest.raises(ConfigError, match="colregs.overtaking_abaft_deg"):
+        from_mapping(ColregsSettings, {"overtaking_abaft_deg": 45.0}, source="companion.toml", prefix="colregs")
+    with pytest.raises(ConfigError, match="min_alteration_deg"):
+        from_mapping(ColregsSettings, {"min_alteration_deg": 80.0, "max_alteration_deg": 60.0}, source="c.toml")
