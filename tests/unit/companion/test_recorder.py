@@ -1,0 +1,283 @@
+"""companion.recorder: recordings read back with rerun.chunk.RrdReader and checked against the run."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from companion import recorder
+from companion.control.allocation import AllocationResult
+from companion.guidance import colregs
+from companion.guidance.avoidance import AvoidanceResult
+from companion.obstacle import Obstacle
+from companion.pilot import PilotOutput
+from companion.scenario import load_scenario
+from companion.settings import load_settings
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def make_output(t_s: float, mode: str = "free", roles=None, fallback: bool | None = None,
+                tau=(1.0, 0.0, 0.1)) -> PilotOutput:
+    """A hand-made PilotOutput (fallback None: no QP this cycle)."""
+    alloc = AllocationResult(force_n=np.array([0.5, -0.5, 0.1]), azimuth_rad=np.radians([10.0, -20.0, 0.0]),
+                             tau_achieved=np.array(tau), residual=np.zeros(3), status="optimal", iterations=1,
+                             solve_us=12.0)
+    avoid = None if fallback is None else AvoidanceResult(np.array([0.2, 0.1]),
+                                                          "fallback(infeasible)" if fallback else "optimal",
+                                                          fallback, 1, 5.0)
+    return PilotOutput(t_s, mode, "x", 3.0, np.array([0.3, 0.0]), np.array([0.3, 0.0]), np.array([0.2, 0.1]),
+                       np.array([1.0, 2.0, 0.0]), 0.5, np.array(tau), np.array(tau), alloc, avoid, roles or {})
+
+
+def read(path: Path) -> dict[str, list[pa.RecordBatch]]:
+    """Temporal chunks by (unescaped) entity path."""
+    out: dict[str, list] = {}
+    for ch in RrdReader(path).stream():
+        out.setdefault(ch.entity_path.replace("\\", ""), []).append(ch)
+    return out
+
+
+def series(chunks, component="Scalars:scalars"):
+    """(t_s (N,), rows) of one entity's temporal chunks, sorted by sim_time."""
+    t, rows = [], []
+    for ch in chunks:
+        if ch.is_static:
+            continue
+        b = ch.to_record_batch()
+        t.extend(b.column("sim_time").cast(pa.int64()).to_numpy() / 1e9)
+        rows.extend(b.column(component).to_pylist())
+    order = np.argsort(t, kind="stable")
+    return np.asarray(t)[order], [rows[i] for i in order]
+
+
+@pytest.fixture(scope="module")
+def case1(tmp_path_factory):
+    from tools.run_scenario import run
+    res = run(load_scenario(REPO / "config/scenarios/paper_case1.toml"), load_settings())
+    path = tmp_path_factory.mktemp("rec") / "recording.rrd"
+    recorder.record_run(res, path, recording_id="case1-test")
+    return res, path, read(path)
+
+
+def test_that_chart_coordinates_put_north_up_and_east_right():
+    xy = recorder.chart_xy(np.array([10.0, 0.0]), np.array([0.0, 4.0]))
+    # rerun's 2D y axis points down: north must be negative y, east positive x.
+    assert xy.tolist() == [[0.0, -10.0], [4.0, -0.0]]
+
+
+def test_that_a_hull_triangle_points_along_the_heading():
+    tri = recorder.hull_triangles(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, math.pi / 2]]), 2.0)
+    assert tri.shape == (2, 4, 2)
+    np.testing.assert_allclose(tri[0, 0], [0.0, -2.0], atol=1e-12)    # heading north: tip up
+    np.testing.assert_allclose(tri[1, 0], [2.0, 0.0], atol=1e-12)     # heading east: tip right
+    np.testing.assert_allclose(tri[:, 0], tri[:, 3])                   # closed strip
+    # The two aft corners sit 0.6 size behind and 0.5 size either side.
+    np.testing.assert_allclose(sorted(tri[0, 1:3, 0]), [-1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(tri[0, 1:3, 1], [1.2, 1.2], atol=1e-12)
+
+
+def test_that_the_role_table_covers_every_colregs_role():
+    from typing import get_args
+    roles = get_args(colregs.Role)
+    codes = [recorder.role_code(r) for r in roles]
+    assert recorder.ROLE_OTHER not in codes
+    assert len(set(codes)) == len(roles)
+
+
+def test_that_a_run_recording_has_the_entities_timeline_and_blueprint(case1):
+    res, path, ents = case1
+    for e in ("/world/craft1/eta", "/world/craft3/disc", "/world/craft2/hull", "/world/craft1/path",
+              "/vessels/craft1/mode", "/vessels/craft1/tau", "/vessels/craft2/thrusters/force_n",
+              "/vessels/craft1/map/chosen_vel", "/vessels/craft1/map/desired_vel", "/vessels/craft1/map/via_point",
+              "/vessels/craft1/qp/status", "/separations/craft1~craft2", "/separations/zero", "/vessels/craft1/events"):
+        assert e in ents, e
+    assert "/vessels/craft3/mode" not in ents          # craft3 is not controlled
+    temporal = [ch for ch in ents["/world/craft1/eta"] if not ch.is_static]
+    assert temporal and all(ch.timeline_names == ["sim_time"] for ch in temporal)
+    reader = RrdReader(path)
+    assert [r.recording_id for r in reader.recordings()] == ["case1-test"]
+    assert len(reader.blueprints()) == 1
+    t, rows = series(ents["/world/craft2/eta"])
+    np.testing.assert_allclose(t, res.t_s, atol=1e-9)
+    np.testing.assert_allclose(np.array(rows), res.array("craft2"))
+
+
+def test_that_the_recorded_separations_give_the_summary_minimum(case1):
+    from tools.run_scenario import summarize
+    res, _, ents = case1
+    seps = res.separations()
+    lows = []
+    for (a, b), s in seps.items():
+        t, rows = series(ents[f"/separations/{a}~{b}"])
+        np.testing.assert_allclose(np.array(rows)[:, 0], s, atol=1e-9)
+        lows.append(min(r[0] for r in rows))
+    assert "/separations/craft1~craft3" in ents and len(seps) == 3
+    assert abs(min(lows) - summarize(res)["min_separation_m"]) <= 1e-6
+
+
+def test_that_mode_and_tau_series_match_the_pilot_outputs(case1):
+    res, _, ents = case1
+    outs = res.outputs["craft1"]
+    t, rows = series(ents["/vessels/craft1/mode"])
+    assert [recorder.MODE_CODES[o.mode] for o in outs] == [r[0] for r in rows]
+    _, tau = series(ents["/vessels/craft1/tau"])
+    np.testing.assert_allclose(np.array(tau), np.array([o.tau_body for o in outs]))
+    _, az = series(ents["/vessels/craft1/thrusters/azimuth_deg"])
+    np.testing.assert_allclose(np.array(az), np.degrees([o.allocation.azimuth_rad for o in outs]))
+
+
+def test_that_mode_change_and_arrival_events_are_recorded_in_order(case1):
+    res, _, ents = case1
+    for name, outs in res.outputs.items():
+        expected = [(o.t_s, o.mode) for prev, o in zip([None] + outs[:-1], outs)
+                    if prev is None or prev.mode != o.mode]
+        t, text = series(ents[f"/vessels/{name}/events"], "TextLog:text")
+        _, kind = series(ents[f"/vessels/{name}/events"], "kind")
+        got = [(tt, tx[0]) for tt, tx, k in zip(t, text, kind) if k[0] in ("mode", "arrival")]
+        assert [g[0] for g in got] == pytest.approx([e[0] for e in expected])
+        assert all(f"-> {m}" in tx for (_, tx), (_, m) in zip(got, expected))
+        assert list(t) == sorted(t)
+        if name in res.arrival_time_s:
+            arrivals = [tt for tt, k in zip(t, kind) if k[0] == "arrival"]
+            assert arrivals == pytest.approx([res.arrival_time_s[name]], abs=1e-9)
+
+
+def test_that_record_run_of_paper_case2_takes_well_under_a_second(tmp_path):
+    from tools.run_scenario import run
+    res = run(load_scenario(REPO / "config/scenarios/paper_case2.toml"), load_settings())
+    t0 = time.perf_counter()
+    recorder.record_run(res, tmp_path / "c2.rrd")
+    assert time.perf_counter() - t0 < 1.0
+
+
+def _live_session(path: Path, **kw) -> recorder.LiveRecorder:
+    rec = recorder.LiveRecorder(path, app_id="usv_companion", recording_id="live-test", vessel_name="own",
+                                period_s=0.05, **kw)
+    obs = [Obstacle("mmsi:235000001", np.array([10.0, 0.0]), np.zeros(2), 3.0, 2.0, pos_sigma_m=0.5),
+           Obstacle("sysid:2", np.array([0.0, -8.0]), np.zeros(2), 3.0, 2.0, pos_sigma_m=1.5)]
+    plan = [("free", {}, None), ("free", {}, None), ("colregs", {"mmsi:235000001": "give_way"}, False),
+            ("emergency", {"mmsi:235000001": "give_way"}, True), ("colregs", {}, False), ("arrived", {}, None)]
+    for k, (mode, roles, fb) in enumerate(plan):
+        t = 0.5 * k
+        rec.log_cycle(t, np.array([float(k), 0.0, 0.0]), np.array([1.0, 0.0, 0.0]), 3.5, 2.0,
+                      make_output(t, mode, roles, fb), obs if k != 1 else obs[:1])
+        if k == 2:
+            rec.log_event(t, "warn", "link lost: no HEARTBEAT for 2.0 s", kind="link")
+        time.sleep(0.02)
+    return rec
+
+
+def test_that_a_live_recording_has_contacts_separations_and_events_in_order(tmp_path):
+    path = tmp_path / "own.rrd"
+    rec = _live_session(path)
+    rec.close()
+    rec.close()     # idempotent
+    ents = read(path)
+    # Contacts: two, one, then two again; the uncertainty circle is 2 sigma.
+    t, pos = series(ents["/vessels/own/map/contacts"], "Points2D:positions")
+    assert [len(p) for p in pos] == [2, 1, 2, 2, 2, 2]
+    assert pos[0][0] == pytest.approx([0.0, -10.0])
+    _, radii = series(ents["/vessels/own/map/contact_sigma"], "Points2D:radii")
+    assert radii[0] == pytest.approx([1.0, 3.0])
+    # Perceived separation to mmsi:235000001 at cycle k: |(k,0)-(10,0)| - 3.5 - 3.0.
+    t, sep = series(ents["/vessels/own/separations/mmsi_235000001"])
+    assert [s[0] for s in sep] == pytest.approx([abs(k - 10.0) - 6.5 for k in range(6)])
+    _, role = series(ents["/vessels/own/colregs/mmsi_235000001"], "role")
+    assert [r[0] for r in role] == ["give_way", "give_way"]
+    t, text = series(ents["/vessels/own/events"], "TextLog:text")
+    _, kind = series(ents["/vessels/own/events"], "kind")
+    kinds = [k[0] for k in kind]
+    assert list(t) == sorted(t)
+    assert kinds == ["mode", "mode", "role", "link", "mode", "fallback", "mode", "role", "fallback_end", "arrival"]
+    assert "link lost" in text[kinds.index("link")][0]
+    _, nu = series(ents["/vessels/own/nu"])
+    assert nu[0] == [1.0, 0.0, 0.0]
+
+
+def test_that_log_world_records_truth_and_pair_separations(tmp_path):
+    path = tmp_path / "world.rrd"
+    rec = recorder.LiveRecorder(path, app_id="usv_companion", recording_id="live-test", vessel_name=None,
+                                period_s=0.05, controlled=["a"])
+    for k in range(5):
+        rec.log_world(0.1 * k, [("a", np.array([0.0, float(k), 0.0]), 2.0, 1.0),
+                                ("b", np.array([6.0, 0.0, 0.0]), 1.5, 1.0),
+                                ("c", np.array([0.0, 20.0, 0.0]), 1.0, 0.5)])
+    rec.log_event(0.4, "info", "arrived")
+    rec.close()
+    ents = read(path)
+    _, ab = series(ents["/separations/a~b"])
+    assert [r[0] for r in ab] == pytest.approx([math.hypot(6.0, k) - 3.5 for k in range(5)])
+    assert "/separations/b~c" not in ents       # neither is controlled
+    _, eta = series(ents["/world/a/eta"])
+    assert eta[-1] == [0.0, 4.0, 0.0]
+    _, path_pts = series(ents["/world/a/path"], "LineStrips2D:strips")
+    assert path_pts[-1][0][-1] == pytest.approx([4.0, 0.0])
+    assert "/world/events" in ents
+
+
+def test_that_log_cycle_does_not_wait_for_a_busy_writer(tmp_path):
+    rec = recorder.LiveRecorder(tmp_path / "busy.rrd", app_id="a", recording_id="r", vessel_name="own",
+                                period_s=0.01)
+    out = make_output(0.0)
+    worst = 0.0
+    with rec._write_lock:        # the writer is stuck mid-batch
+        for k in range(200):
+            t0 = time.perf_counter()
+            rec.log_cycle(0.1 * k, np.zeros(3), np.zeros(3), 3.5, 2.0, out, ())
+            worst = max(worst, time.perf_counter() - t0)
+    rec.close()
+    assert worst < 0.005
+    t, _ = series(read(tmp_path / "busy.rrd")["/vessels/own/mode"])
+    assert len(t) == 200
+
+
+_CHILD = textwrap.dedent("""
+    import sys, time, importlib.util
+    import numpy as np
+    spec = importlib.util.spec_from_file_location("trec", sys.argv[2])
+    trec = importlib.util.module_from_spec(spec); spec.loader.exec_module(trec)
+    from companion import recorder
+    rec = recorder.LiveRecorder(sys.argv[1], app_id="usv_companion", recording_id="sig", vessel_name="own",
+                                period_s=0.5)
+    recorder.install_signal_flush(rec)
+    k = 0
+    while True:
+        t = 0.1 * k
+        rec.log_cycle(t, np.array([t, 0.0, 0.0]), np.zeros(3), 3.5, 2.0, trec.make_output(t), ())
+        print(f"{t:.1f}", flush=True)
+        k += 1
+        time.sleep(0.01)
+""")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_that_a_signalled_process_leaves_a_complete_recording(tmp_path, sig):
+    script = tmp_path / "child.py"
+    script.write_text(_CHILD)
+    path = tmp_path / "sig.rrd"
+    proc = subprocess.Popen([sys.executable, str(script), str(path), __file__], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    while len(lines) < 30:           # ~0.3 s of logging, less than one writer period after the first batch
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()
+        lines.append(line)
+    proc.send_signal(sig)
+    rest, err = proc.communicate(timeout=20)
+    logged = [float(x) for x in (lines + rest.split())]
+    assert proc.returncode != 0 and proc.returncode in (-sig, 1, 128 + sig), err
+    t, _ = series(read(path)["/vessels/own/mode"])
+    # Every cycle the child confirmed is in the file, the last one included.
+    assert set(np.round(logged, 1)) <= set(np.round(t, 1))
+    assert t.max() <= logged[-1] + 0.1 + 1e-9
