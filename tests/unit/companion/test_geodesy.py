@@ -1,0 +1,47 @@
+"""Local NED <-> WGS-84 around a home, checked against the ellipsoid's radii of curvature."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.geodesy import DEFAULT_HOME, Home, geodetic_to_ned, ned_to_geodetic
+
+A_M = 6378137.0  # WGS-84
+E2 = 6.69437999014e-3
+
+
+def radii_m(lat_deg: float) -> tuple[float, float]:
+    """Meridian radius M and prime-vertical radius N at ``lat_deg`` (textbook formulas)."""
+    s2 = math.sin(math.radians(lat_deg)) ** 2
+    return A_M * (1 - E2) / (1 - E2 * s2) ** 1.5, A_M / math.sqrt(1 - E2 * s2)
+
+
+def test_small_offsets_scale_by_the_ellipsoids_radii_of_curvature():
+    m, n = radii_m(DEFAULT_HOME.lat_deg)
+    lat, lon = ned_to_geodetic(10.0, -20.0)
+    assert lat - DEFAULT_HOME.lat_deg == pytest.approx(math.degrees(10.0 / m), rel=1e-5)
+    assert lon - DEFAULT_HOME.lon_deg == pytest.approx(math.degrees(-20.0 / (n * math.cos(math.radians(lat)))),
+                                                       rel=1e-5)
+
+
+def test_geodetic_to_ned_inverts_ned_to_geodetic_to_millimetres_over_kilometres():
+    home = Home(51.5, -0.12, 30.0)
+    for north, east in [(0.0, 0.0), (1234.5, -987.6), (-3000.0, 4000.0)]:
+        assert geodetic_to_ned(*ned_to_geodetic(north, east, home), home) == pytest.approx((north, east), abs=2e-3)  # surface vs tangent plane
+
+
+def test_arrays_give_arrays_of_the_same_shape_and_values_as_scalars():
+    north, east = np.array([0.0, 5.0, -7.0]), np.array([1.0, 2.0, 3.0])
+    lat, lon = ned_to_geodetic(north, east)
+    assert lat.shape == lon.shape == (3,)
+    for i in range(3):
+        assert (lat[i], lon[i]) == pytest.approx(ned_to_geodetic(float(north[i]), float(east[i])), abs=1e-12)
+    assert isinstance(ned_to_geodetic(1.0, 2.0)[0], float)
+
+
+def test_the_home_is_the_origin():
+    assert ned_to_geodetic(0.0, 0.0) == pytest.approx((DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg), abs=1e-12)
+    assert geodetic_to_ned(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg) == pytest.approx((0.0, 0.0), abs=1e-9)
