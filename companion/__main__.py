@@ -1,0 +1,109 @@
+"""The companion beside an ArduRover boat.
+
+    python -m companion --connect tcp:127.0.0.1:5760 [--config config/companion.toml]
+        [--goal LAT,LON] [--output guided|actuators] [--sysid N] [--target-system N]
+        [--disc-radius-m R] [--hull-radius-m r] [--duration S] [--stats FILE.json]
+        [--record FILE.rrd --recording-id ID]
+
+Exit codes: 0 ran, 2 bad input (nothing ran).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from companion.config import ConfigError
+
+
+def _latlon(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise argparse.ArgumentTypeError(f"LAT,LON out of range: {text!r}")
+    return lat, lon
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m companion", description=__doc__.splitlines()[0])
+    ap.add_argument("--connect", required=True, help="udpin:0.0.0.0:14550 | udpout:HOST:PORT | tcp:HOST:PORT | /dev/ttyUSB0,57600")
+    ap.add_argument("--config", type=Path, default=None, help="companion settings (default config/companion.toml)")
+    ap.add_argument("--goal", type=_latlon, default=None, help="LAT,LON used when the autopilot has no mission")
+    ap.add_argument("--output", choices=("guided", "actuators"), default=None, help="overrides [link] output")
+    ap.add_argument("--sysid", type=int, default=255, help="our MAVLink system id (RC overrides need MAV_GCS_SYSID)")
+    ap.add_argument("--target-system", type=int, default=None, help="autopilot system id (default: the first seen)")
+    ap.add_argument("--disc-radius-m", type=float, default=3.5, help="own disc R = r + delta (m)")
+    ap.add_argument("--hull-radius-m", type=float, default=2.0, help="own hull radius r (m)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after S seconds (wall clock)")
+    ap.add_argument("--guided-always", action="store_true", help="overrides [link] guided_always = true")
+    ap.add_argument("--arm", action="store_true", help="overrides [link] arm = true")
+    ap.add_argument("--name", default="own", help="vessel name in logs and stats")
+    ap.add_argument("--stats", type=Path, default=None, help="write a stats JSON here at exit")
+    ap.add_argument("--record", type=Path, default=None, help="write a rerun recording (.rrd)")
+    ap.add_argument("--recording-id", default=None, help="rerun recording id (share it to merge recordings)")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from companion.settings import load_settings
+    from companion.vessel import load_vessel
+    try:
+        settings = load_settings(args.config) if args.config else load_settings()
+        vessel = load_vessel(settings.vessel_model)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not 0 < args.hull_radius_m <= args.disc_radius_m:
+        print("error: need 0 < --hull-radius-m <= --disc-radius-m", file=sys.stderr)
+        return 2
+    link_over = {}
+    if args.output:
+        link_over["output"] = args.output
+    if args.guided_always:
+        link_over["guided_always"] = True
+    if args.arm:
+        link_over["arm"] = True
+    if link_over:
+        settings = dataclasses.replace(settings, link=dataclasses.replace(settings.link, **link_over))
+
+    from companion.link.connection import Link
+    from companion.node import Node, NodeOptions
+    try:
+        link = Link(args.connect, source_system=args.sysid)
+    except (OSError, ValueError) as exc:
+        print(f"error: cannot open {args.connect}: {exc}", file=sys.stderr)
+        return 2
+    recorder = None
+    if args.record:
+        from companion.recorder import LiveRecorder
+        recorder = LiveRecorder(args.record, app_id="usv_companion", recording_id=args.recording_id,
+                                vessel_name=args.name)
+    node = Node(link, settings, vessel,
+                NodeOptions(disc_radius_m=args.disc_radius_m, hull_radius_m=args.hull_radius_m,
+                            target_system=args.target_system, goal_latlon_deg=args.goal, name=args.name),
+                recorder=recorder)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    try:
+        node.run(args.duration, should_stop=lambda: bool(stop))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.shutdown()
+        if args.stats:
+            node.write_stats(args.stats)
+        if recorder is not None:
+            recorder.close()
+        link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

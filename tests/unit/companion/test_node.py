@@ -1,0 +1,254 @@
+"""The node's dispatch, mode hand-over, watchdog and outputs, fed real MAVLink messages (packed and
+parsed by pymavlink) through an in-memory link, on a fake wall clock."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import companion.link  # noqa: F401
+from pymavlink.dialects.v20 import all as mavlink
+
+from companion import geodesy
+from companion.link import encode
+from companion.link.connection import LinkCounters
+from companion.node import Node, NodeOptions, mode_text
+from companion.settings import load_settings
+from companion.vessel import load_vessel
+import dataclasses
+
+HOME = geodesy.Home(-35.2950, 149.1250)
+AUTO, GUIDED, MANUAL = 10, 15, 0
+
+
+class MemoryLink:
+    """Stands in for companion.link.connection.Link: keeps what the node sends."""
+
+    def __init__(self):
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=196)
+        self.sent = []
+        self.counters = LinkCounters()
+
+    def send(self, msg):
+        self.sent.append(mavlink.MAVLink(None).decode(bytearray(msg.pack(self.mav))))
+
+    def of(self, msg_type):
+        return [m for m in self.sent if m.get_type() == msg_type]
+
+
+class FakeAutopilot:
+    """Packs messages as system ``sysid`` would, parses them back like the node's receiver."""
+
+    def __init__(self, sysid=1):
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+
+    def wire(self, msg):
+        return mavlink.MAVLink(None).decode(bytearray(msg.pack(self.mav)))
+
+    def heartbeat(self, mode, armed=True):
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        return self.wire(self.mav.heartbeat_encode(11, 3, base, mode, 4))
+
+    def fix(self, t_s, north_m, east_m, vel_ned=(0.0, 0.0), heading_deg=0.0):
+        lat, lon = geodesy.ned_to_geodetic(north_m, east_m, HOME)
+        return self.wire(self.mav.global_position_int_encode(
+            int(t_s * 1000), round(lat * 1e7), round(lon * 1e7), 0, 0, round(vel_ned[0] * 100),
+            round(vel_ned[1] * 100), 0, round(heading_deg * 100) % 36000))
+
+    def attitude(self, t_s, heading_deg=0.0):
+        return self.wire(self.mav.attitude_encode(int(t_s * 1000), 0.0, 0.0, math.radians(heading_deg), 0, 0, 0))
+
+    def home(self):
+        return self.wire(self.mav.home_position_encode(round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7), 0,
+                                                       0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+
+    def mission(self, north_m, east_m, current=1):
+        lat, lon = geodesy.ned_to_geodetic(north_m, east_m, HOME)
+        item = self.mav.mission_item_int_encode(255, 196, 1, 6, 16, 1, 1, 0, 0, 0, 0, round(lat * 1e7),
+                                                round(lon * 1e7), 0)
+        return [self.wire(self.mav.mission_current_encode(current, 2, 0, 0)), self.wire(item)]
+
+    def ais(self, mmsi, north_m, east_m, sog_mps=0.0, cog_deg=0.0, half_size_m=2):
+        lat, lon = geodesy.ned_to_geodetic(north_m, east_m, HOME)
+        flags = 2 | 4 | 64
+        return self.wire(self.mav.ais_vessel_encode(
+            mmsi, round(lat * 1e7), round(lon * 1e7), round(cog_deg * 100), round(cog_deg * 100),
+            round(sog_mps * 100), 0, 0, 70, half_size_m, half_size_m, half_size_m, half_size_m, b"", b"", 0, flags))
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def make_node(output="guided", guided_always=False, arm=False, **link_over):
+    s = load_settings()
+    s = dataclasses.replace(s, link=dataclasses.replace(s.link, output=output, guided_always=guided_always,
+                                                        arm=arm, **link_over))
+    link, clock = MemoryLink(), Clock()
+    node = Node(link, s, load_vessel(s.vessel_model), NodeOptions(disc_radius_m=3.5, hull_radius_m=2.0),
+                clock=clock, log=lambda text: None)
+    return node, link, clock
+
+
+def boot(node, ap, mode, goal=(30.0, 0.0)):
+    node.handle(ap.heartbeat(mode))
+    node.handle(ap.home())
+    for m in ap.mission(*goal):
+        node.handle(m)
+
+
+def sail(node, ap, clock, t0, t1, pos=(0.0, 0.0), vel=(0.0, 0.0), heading_deg=0.0, rate_hz=10.0,
+         extra=lambda t: []):
+    """Feed own-ship telemetry at rate_hz of autopilot time, the wall clock keeping pace."""
+    n = int(round((t1 - t0) * rate_hz))
+    for k in range(n):
+        t = t0 + k / rate_hz
+        clock.t += 1.0 / rate_hz
+        for m in extra(t):
+            node.handle(m)
+        node.handle(ap.attitude(t, heading_deg))
+        node.handle(ap.fix(t, *pos, vel, heading_deg))
+        node.tick()
+
+
+def test_that_guided_always_streams_the_pilots_velocity_toward_the_mission_item_at_the_control_rate():
+    node, link, clock = make_node(guided_always=True)
+    ap = FakeAutopilot()
+    boot(node, ap, MANUAL, goal=(30.0, 0.0))
+    sail(node, ap, clock, 1.0, 3.0, rate_hz=50.0)   # telemetry at 50 Hz, control at 10 Hz
+    targets = link.of("SET_POSITION_TARGET_LOCAL_NED")
+    assert len(targets) == pytest.approx(20, abs=1)
+    assert all(t.type_mask == 3527 and t.coordinate_frame == 1 for t in targets)
+    v = np.array([[t.vx, t.vy] for t in targets[-5:]])
+    np.testing.assert_allclose(v[:, 1], 0.0, atol=1e-6)          # due north, the goal's direction
+    assert np.all(v[:, 0] > 0.1)
+    modes = [m for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert modes and modes[0].param2 == GUIDED
+    assert len(modes) <= 3                                       # retried once per second, not per cycle
+
+
+def test_that_a_contact_ahead_takes_over_from_auto_and_hands_back_once_clear():
+    node, link, clock = make_node(guided_always=False)
+    ap = FakeAutopilot()
+    boot(node, ap, AUTO, goal=(60.0, 0.0))
+    sail(node, ap, clock, 1.0, 2.0)
+    assert not link.of("SET_POSITION_TARGET_LOCAL_NED")        # free navigation: AUTO drives
+    # a static vessel 16 m ahead. Its first report starts a track with the default 3 m position
+    # sigma, so its disc is 2 (r of 4 m x 4 m) + 1.5 (delta) + 2 * 3 (k sigma) = 9.5 m and the disc
+    # separation 16 - 3.5 - 9.5 = 3.0 m, inside the COLREGs band (1.5, 10]
+    sail(node, ap, clock, 2.0, 3.0, extra=lambda t: [ap.ais(235012345, 16.0, 0.0)])
+    modes = [m.param2 for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert modes == [GUIDED]
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= 9
+    texts = [m.text for m in link.of("STATUSTEXT")]
+    assert texts[0] == "COLAV colregs: MMSI 235012345 at 3.0 m"
+    sep = link.of("NAMED_VALUE_FLOAT")[-1]
+    assert sep.name == "COLAV_SEP" and 3.0 <= sep.value < 16.0 - 3.5 - 3.5   # sigma shrinks with reports
+    node.handle(ap.heartbeat(GUIDED))
+    # the contact moves away (its track follows it): back to free navigation, hand back AUTO
+    sail(node, ap, clock, 3.0, 5.0, extra=lambda t: [ap.ais(235012345, 12.0, 40.0 + 10 * t)])
+    modes = [m.param2 for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert modes[-1] == AUTO
+    node.handle(ap.heartbeat(AUTO))
+    n_targets = len(link.of("SET_POSITION_TARGET_LOCAL_NED"))
+    sail(node, ap, clock, 5.0, 6.0, extra=lambda t: [ap.ais(235012345, 12.0, 40.0 + 10 * t)])
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) == n_targets
+    assert node.resume_mode is None
+
+
+def test_that_an_operator_in_manual_keeps_control_even_near_a_contact():
+    node, link, clock = make_node(guided_always=False)
+    ap = FakeAutopilot()
+    boot(node, ap, MANUAL, goal=(60.0, 0.0))
+    sail(node, ap, clock, 1.0, 2.0, extra=lambda t: [ap.ais(235012345, 12.0, 0.0)])
+    assert not link.of("SET_POSITION_TARGET_LOCAL_NED")
+    assert not [m for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+
+
+def test_that_commanding_stops_two_seconds_after_the_last_heartbeat_and_resumes_when_it_returns():
+    node, link, clock = make_node(guided_always=True)
+    ap = FakeAutopilot()
+    boot(node, ap, GUIDED)
+    sail(node, ap, clock, 1.0, 1.5)
+    assert node.link_ok
+    sent_before = len(link.of("SET_POSITION_TARGET_LOCAL_NED"))
+    sail(node, ap, clock, 1.5, 4.0)  # telemetry continues, heartbeats do not: 2.5 s of wall time
+    during = len(link.of("SET_POSITION_TARGET_LOCAL_NED")) - sent_before
+    assert not node.link_ok and node.stats.link_losses == 1
+    # the last heartbeat came at boot, 0.5 s of wall time before this stretch: 1.5 s more commanded
+    assert 14 <= during <= 16
+    quiet = len(link.of("SET_POSITION_TARGET_LOCAL_NED"))
+    sail(node, ap, clock, 4.0, 5.0)
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) == quiet
+    node.handle(ap.heartbeat(GUIDED))
+    assert node.link_ok
+    sail(node, ap, clock, 5.0, 6.0)
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= quiet + 9
+    assert any("link back" in m.text for m in link.of("STATUSTEXT"))
+    asked = [m for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert len(asked) == 8             # 4 intervals at boot, 4 again when the link came back
+
+
+def test_that_actuators_output_sends_the_allocation_as_pwm_in_manual():
+    node, link, clock = make_node(output="actuators", arm=True)
+    ap = FakeAutopilot()
+    boot(node, ap, GUIDED, goal=(30.0, 0.0))
+    node.handle(ap.heartbeat(GUIDED, armed=False))
+    sail(node, ap, clock, 1.0, 3.0)
+    cmds = link.of("COMMAND_LONG")
+    assert [m.param2 for m in cmds if m.command == mavlink.MAV_CMD_DO_SET_MODE][0] == MANUAL
+    assert [m.param1 for m in cmds if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM][0] == 1.0
+    rc = link.of("RC_CHANNELS_OVERRIDE")
+    assert len(rc) == pytest.approx(20, abs=1)
+    out = node.last_output
+    expected = encode.rc_channels(node.vessel.actuator, node.vessel.pwm, out.allocation.force_n,
+                                  out.allocation.azimuth_rad)
+    last = rc[-1]
+    assert [getattr(last, f"chan{i}_raw") for i in range(1, 19)] == expected
+    # goal dead ahead: both azimuths push forward (> trim + deadband), channels 6-18 untouched
+    assert last.chan1_raw > 1510 and last.chan3_raw > 1510
+    assert all(getattr(last, f"chan{i}_raw") == 65535 for i in range(6, 19))
+
+
+def test_that_other_systems_bad_fields_and_fixes_without_gnss_are_counted_not_used():
+    node, link, clock = make_node(guided_always=True)
+    ap, stranger = FakeAutopilot(1), FakeAutopilot(42)
+    boot(node, ap, GUIDED)
+    node.handle(stranger.attitude(1.0))                      # not a peer position: unexpected
+    nan_att = ap.wire(ap.mav.attitude_encode(1000, 0.0, 0.0, float("nan"), 0, 0, 0))
+    node.handle(nan_att)
+    node.handle(ap.wire(ap.mav.global_position_int_encode(1000, 0, 0, 0, 0, 0, 0, 0, 0)))  # no fix yet
+    c = node.stats.counters
+    assert c["unexpected_sysid"] == 1
+    assert c["rejected.ATTITUDE.yaw"] == 1
+    assert c["rejected.GLOBAL_POSITION_INT.lat/lon"] == 1
+    assert node.fix is None and node.attitude is None
+
+
+def test_that_a_peers_position_becomes_a_track_and_silent_contacts_expire():
+    node, link, clock = make_node(guided_always=True)
+    ap, peer = FakeAutopilot(1), FakeAutopilot(2)
+    boot(node, ap, GUIDED)
+    sail(node, ap, clock, 1.0, 2.0, extra=lambda t: [peer.fix(t, 20.0, 5.0, (0.0, -0.5), 270.0),
+                                                   ap.ais(235012345, -50.0, 0.0)])
+    obs = {o.ident: o for o in node.tracker.obstacles_at(node.t_s)}
+    assert set(obs) == {"sysid:2", "mmsi:235012345"}
+    np.testing.assert_allclose(obs["sysid:2"].pos_ned_m, [20.0, 5.0 - 0.5 * 0.0], atol=0.3)
+    np.testing.assert_allclose(obs["sysid:2"].vel_ned_mps, [0.0, -0.5], atol=0.05)
+    assert obs["mmsi:235012345"].hull_radius_m == 2.0          # 4 m x 4 m: r = max(4, 4) / 2
+    expiry = node.settings.tracking.expiry_s
+    sail(node, ap, clock, 2.0, 2.0 + expiry + 0.5, rate_hz=2.0,
+         extra=lambda t: [peer.fix(t, 20.0, 5.0 - 0.5 * (t - 1.9), (0.0, -0.5), 270.0)])
+    assert node.tracker.idents == ["sysid:2"]
+
+
+def test_that_mode_text_names_the_contact_and_its_separation():
+    class Out:
+        mode, nearest_id, nearest_separation_m = "emergency", "mmsi:235012345", 3.21
+    assert mode_text(Out()) == "COLAV emergency: MMSI 235012345 at 3.2 m"

@@ -1,0 +1,200 @@
+"""The companion's cycle time over MAVLink with 1, 20 and 100 AIS contacts; prints JSON.
+
+    python -m tools.companion_bench [--contacts 1 20 100] [--seconds 20] [--speedup 5]
+
+A fake autopilot in this script is a TCP server (ArduRover-like HEARTBEAT in GUIDED, armed)
+feeding own-ship GLOBAL_POSITION_INT + ATTITUDE at 10 Hz of autopilot time (``--speedup`` x
+faster on the wall clock) and N AIS_VESSEL contacts, each reported every 2 s of autopilot time,
+on rings 15-55 m around the boat. The companion runs as a separate process (``python -m
+companion``, guided_always). Reported per N:
+
+- ``cycle_us``: one control step inside the companion (expire + predict tracks, pilot_step,
+  encode and send), from its stats file;
+- ``latency_us``: wall time from this script sending a GLOBAL_POSITION_INT to receiving the
+  velocity target stamped with its time_boot_ms (loopback, both processes, parsing included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Sequence
+
+import companion.link  # noqa: F401  (MAVLINK20=1)
+from pymavlink.dialects.v20 import all as mavlink
+
+from companion import geodesy
+from companion.config import REPO_ROOT
+from companion.qp import percentile_us
+
+HOME = geodesy.DEFAULT_HOME
+AIS_PERIOD_S = 2.0
+
+
+class FakeAutopilot:
+    """A one-client TCP MAVLink server speaking as ArduRover system ``sysid``."""
+
+    def __init__(self, sysid: int = 1, port: int = 0):
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", port))
+        self.server.listen(1)
+        self.port = self.server.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.sock: socket.socket | None = None
+        self.received: list = []
+
+    def accept(self, timeout_s: float = 10.0) -> None:
+        self.server.settimeout(timeout_s)
+        self.sock, _ = self.server.accept()
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock.setblocking(False)
+
+    def send(self, msg) -> None:
+        self.sock.sendall(msg.pack(self.mav))
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendall(data)
+
+    def poll(self) -> list:
+        """Messages the companion sent since the last poll."""
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            if not data:
+                break
+            for m in self.parser.parse_buffer(data) or ():
+                if m.get_type() != "BAD_DATA":
+                    out.append(m)
+        self.received.extend(out)
+        return out
+
+    # -- ArduRover-like messages ----------------------------------------------------------
+    def heartbeat(self, mode: int = 15, armed: bool = True):
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                         base, mode, mavlink.MAV_STATE_ACTIVE)
+
+    def fix(self, t_s: float, north_m: float, east_m: float, vel_ned=(0.0, 0.0), heading_deg: float = 0.0):
+        lat, lon = geodesy.ned_to_geodetic(north_m, east_m, HOME)
+        return self.mav.global_position_int_encode(int(round(t_s * 1000)), round(lat * 1e7), round(lon * 1e7), 0, 0,
+                                                   round(vel_ned[0] * 100), round(vel_ned[1] * 100), 0,
+                                                   round(heading_deg * 100) % 36000)
+
+    def attitude(self, t_s: float, heading_deg: float = 0.0):
+        return self.mav.attitude_encode(int(round(t_s * 1000)), 0.0, 0.0, math.radians(heading_deg), 0.0, 0.0, 0.0)
+
+    def home(self):
+        return self.mav.home_position_encode(round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7), 0, 0, 0, 0,
+                                             [1, 0, 0, 0], 0, 0, 0)
+
+    def ais(self, mmsi: int, north_m: float, east_m: float, sog_mps: float = 0.0, cog_deg: float = 0.0,
+            half_size_m: int = 2):
+        lat, lon = geodesy.ned_to_geodetic(north_m, east_m, HOME)
+        return self.mav.ais_vessel_encode(mmsi, round(lat * 1e7), round(lon * 1e7), round(cog_deg * 100) % 36000,
+                                          round(cog_deg * 100) % 36000, round(sog_mps * 100), 0, 0, 70, half_size_m,
+                                          half_size_m, half_size_m, half_size_m, b"", b"", 0, 2 | 4 | 64)
+
+    def close(self) -> None:
+        for s in (self.sock, self.server):
+            if s is not None:
+                s.close()
+
+
+def contact_ring(n: int) -> list[tuple[float, float]]:
+    """N contact positions on rings 15-55 m from the origin (NED m)."""
+    out = []
+    for k in range(n):
+        r = 15.0 + 40.0 * ((k * 0.618034) % 1.0)
+        a = 2 * math.pi * k / max(n, 1)
+        out.append((r * math.cos(a), r * math.sin(a)))
+    return out
+
+
+def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) -> dict:
+    ap = FakeAutopilot()
+    stats = workdir / f"bench_{n_contacts}.json"
+    goal_lat, goal_lon = geodesy.ned_to_geodetic(100.0, 0.0, HOME)
+    proc = subprocess.Popen([sys.executable, "-m", "companion", "--connect", f"tcp:127.0.0.1:{ap.port}",
+                             "--target-system", "1", "--guided-always", f"--goal={goal_lat},{goal_lon}",
+                             "--stats", str(stats), "--duration", f"{seconds + 20:g}", "--name", f"bench{n_contacts}"],
+                            cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=(workdir / f"bench_{n_contacts}.log").open("wb"))
+    latency_us: list[float] = []
+    try:
+        ap.accept()
+        ap.send(ap.heartbeat())
+        ap.send(ap.home())
+        ring = contact_ring(n_contacts)
+        sent_at: dict[int, float] = {}
+        dt_wall = 0.1 / speedup
+        t_s, k = 1.0, 0
+        next_hb = time.monotonic()
+        start = time.monotonic()
+        while time.monotonic() - start < seconds:
+            now = time.monotonic()
+            if now >= next_hb:
+                next_hb = now + 1.0
+                ap.send(ap.heartbeat())
+            # AIS: each contact every AIS_PERIOD_S of autopilot time, spread over the period
+            per_tick = n_contacts * 0.1 / AIS_PERIOD_S
+            first = int(k * per_tick) % max(n_contacts, 1)
+            count = int((k + 1) * per_tick) - int(k * per_tick)
+            for j in range(count):
+                i = (first + j) % n_contacts
+                n0, e0 = ring[i]
+                ap.send(ap.ais(300_000_000 + i, n0 + 0.2 * t_s, e0, sog_mps=0.2, cog_deg=0.0))
+            ap.send(ap.attitude(t_s))
+            sent_at[int(round(t_s * 1000))] = time.perf_counter()
+            ap.send(ap.fix(t_s, 0.0, 0.0))
+            deadline = now + dt_wall
+            while time.monotonic() < deadline:
+                for m in ap.poll():
+                    if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.time_boot_ms in sent_at:
+                        latency_us.append((time.perf_counter() - sent_at.pop(m.time_boot_ms)) * 1e6)
+                time.sleep(0.0002)
+            t_s += 0.1
+            k += 1
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        ap.close()
+    st = json.loads(stats.read_text())
+    tracker = st["tracker"]
+    return {"contacts": n_contacts, "cycles": st["cycle_us"]["n"],
+            "cycle_us": {"median": st["cycle_us"]["median"], "p99": st["cycle_us"]["p99"]},
+            "latency_us": {"median": percentile_us(latency_us, 50), "p99": percentile_us(latency_us, 99),
+                           "n": len(latency_us)},
+            "qp_solves": len(st["qp_us"]), "tracks_accepted": tracker["accepted"]}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.companion_bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--contacts", type=int, nargs="+", default=[1, 20, 100])
+    ap.add_argument("--seconds", type=float, default=20.0, help="wall seconds per contact count")
+    ap.add_argument("--speedup", type=float, default=5.0, help="autopilot seconds per wall second")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        results = [bench_one(n, args.seconds, args.speedup, Path(tmp)) for n in args.contacts]
+    print(json.dumps({"goal_median_us_at_20": 1000.0, "results": results}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,345 @@
+"""Software in the loop over real sockets: sim_bridge plus one companion process per controlled vessel.
+
+    python -m tools.sitl config/scenarios/paper_case1.toml --out runs/sitl1 [--speedup K]
+        [--output guided|actuators]
+
+Every process is its own OS process (and process group) talking MAVLink over loopback TCP on free
+ports. The run ends when every controlled vessel has come within the arrival radius of its target
+(plus a short settle), when the simulator's duration is over, or on Ctrl-C / a failure; then all
+are stopped (SIGTERM, then SIGKILL). ``summary.json`` has the schema of tools.run_scenario: the
+separations and paths from the simulator's ground truth, arrivals, extremes, mode times and QP
+timings from the stats file each companion writes at exit; an added ``sitl`` key holds the
+companions' link counters. Exit codes: 0 ran (see summary.json), 1 a process failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from companion.config import REPO_ROOT, ConfigError
+from companion.guidance.supervisor import MODES
+from companion.qp import percentile_us
+from companion.scenario import Scenario, load_scenario
+from companion.settings import CompanionSettings, load_settings
+from tools.run_scenario import RunResult, passed
+
+SETTLE_AFTER_ARRIVAL_S = 2.0   # simulated
+STOP_GRACE_S = 5.0             # wall: SIGTERM, then SIGKILL
+DEMO_SPEEDUP = 8.0
+
+
+def port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_base_port(n_vessels: int, tries: int = 200) -> int:
+    """A base port P with P + 10 i (i < n) and the AIS port P + 1000 all free."""
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(tries):
+        p = rng.randrange(20_000, 50_000, 10)
+        if all(port_free(p + 10 * i) for i in range(n_vessels)) and port_free(p + 1000):
+            return p
+    raise RuntimeError("no free block of loopback ports")
+
+
+def spawn(cmd: Sequence[str], log_path: Path) -> subprocess.Popen:
+    """Start a process in its own process group, stdout and stderr to ``log_path``."""
+    log = log_path.open("wb")
+    try:
+        return subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+                                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    finally:
+        log.close()
+
+
+def stop_all(procs: Sequence[subprocess.Popen], grace_s: float = STOP_GRACE_S) -> None:
+    """SIGTERM every process group, wait up to ``grace_s``, then SIGKILL what is left."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(deadline - time.monotonic(), 0.01))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+
+
+def wait_listening(port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"simulator exited with {proc.returncode} before listening")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise RuntimeError(f"nothing listening on 127.0.0.1:{port} after {timeout_s:g} s")
+
+
+def sim_command(scenario_path: Path, base_port: int, truth: Path, speedup: float,
+                extra: Sequence[str] = ()) -> list[str]:
+    return [sys.executable, "-m", "sim_bridge", str(scenario_path), "--base-port", str(base_port),
+            "--speedup", f"{speedup:g}", "--truth", str(truth), *extra]
+
+
+def companion_command(connect: str, vessel_index: int, vessel, output: str, stats: Path,
+                      config: Path | None = None, extra: Sequence[str] = ()) -> list[str]:
+    """The companion for controlled vessel ``vessel_index`` (system id index + 1)."""
+    cmd = [sys.executable, "-m", "companion", "--connect", connect, "--target-system", str(vessel_index + 1),
+           "--output", output, "--arm", "--name", vessel.name, "--stats", str(stats),
+           "--disc-radius-m", f"{vessel.disc_radius_m:g}", "--hull-radius-m", f"{vessel.hull_radius_m:g}"]
+    if output == "guided":
+        cmd.append("--guided-always")  # sim_bridge starts in MANUAL: drive the whole way in GUIDED
+    if config is not None:
+        cmd += ["--config", str(config)]
+    return cmd + list(extra)
+
+
+class TruthReader:
+    """Reads the simulator's ground-truth JSONL as it grows."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.header: dict | None = None
+        self.rows: list[dict] = []
+        self._pos = 0
+        self._partial = ""
+
+    def read(self) -> list[dict]:
+        if not self.path.exists():
+            return []
+        with self.path.open() as fh:
+            fh.seek(self._pos)
+            text = fh.read()
+            self._pos = fh.tell()
+        lines = (self._partial + text).split("\n")
+        self._partial = lines.pop()
+        new = []
+        for line in lines:
+            if not line.strip():
+                continue
+            obj = json.loads(line)
+            if self.header is None and "t_s" not in obj:
+                self.header = obj
+            else:
+                new.append(obj)
+        self.rows.extend(new)
+        return new
+
+
+def arrivals(scenario: Scenario, rows: Sequence[dict], radius_m: float) -> dict[str, float]:
+    """First simulated time each controlled vessel is within ``radius_m`` of its target (truth)."""
+    out: dict[str, float] = {}
+    for row in rows:
+        for v in scenario.controlled:
+            if v.name in out:
+                continue
+            eta = row["ships"][v.name]["eta"]
+            if math.hypot(eta[0] - v.target_m[0], eta[1] - v.target_m[1]) < radius_m:
+                out[v.name] = row["t_s"]
+    return out
+
+
+def run_result(scenario: Scenario, settings: CompanionSettings, rows: Sequence[dict]) -> RunResult:
+    """The truth as tools.run_scenario's RunResult (no pilot outputs), for its separation maths."""
+    res = RunResult(scenario, settings, eta={v.name: [] for v in scenario.vessel},
+                    vel_ned={v.name: [] for v in scenario.vessel})
+    for row in rows:
+        res.t_s.append(float(row["t_s"]))
+        for v in scenario.vessel:
+            s = row["ships"][v.name]
+            res.eta[v.name].append(np.array(s["eta"], dtype=float))
+            res.vel_ned[v.name].append(np.array(s["vel_ned"], dtype=float))
+    return res
+
+
+def summarize_sitl(scenario: Scenario, settings: CompanionSettings, rows: Sequence[dict],
+                   stats: dict[str, dict | None], wall_s: float, *, speedup: float, output: str) -> dict:
+    """tools.run_scenario.summarize's schema from the truth and the companions' stats files."""
+    res = run_result(scenario, settings, rows)
+    seps, hulls = (res.separations(), res.separations(hull=True)) if rows else ({}, {})
+    qp_us, alloc_us, fallbacks = [], [], 0
+    vessels = {}
+    for v in scenario.vessel:
+        eta = res.array(v.name) if rows else np.zeros((0, 3))
+        path = float(np.sum(np.hypot(*np.diff(eta[:, :2], axis=0).T))) if len(eta) > 1 else 0.0
+        entry = {"controlled": v.controlled, "path_length_m": path}
+        if v.controlled:
+            st = stats.get(v.name) or {}
+            qp_us += st.get("qp_us", [])
+            alloc_us += st.get("alloc_us", [])
+            fallbacks += st.get("qp_fallbacks", 0)
+            entry.update({
+                "arrived": bool(st.get("arrived", False)),
+                "arrival_time_s": st.get("arrival_time_s"),
+                "max_abs_tau": st.get("max_abs_tau", [0.0, 0.0, 0.0]),
+                "max_abs_force_n": st.get("max_abs_force_n", 0.0),
+                "max_abs_azimuth_deg": st.get("max_abs_azimuth_deg", 0.0),
+                "max_allocation_residual": st.get("max_allocation_residual", 0.0),
+                "time_in_mode_s": st.get("time_in_mode_s", {m: 0.0 for m in MODES if m != "arrived"}),
+                "time_arrived_s": st.get("time_arrived_s", 0.0),
+            })
+        vessels[v.name] = entry
+    sim_time = float(res.t_s[-1]) if res.t_s else 0.0
+    return {
+        "scenario": scenario.name,
+        "sim_time_s": sim_time,
+        "min_separation_m": min((float(s.min()) for s in seps.values()), default=math.inf),
+        "min_hull_gap_m": min((float(s.min()) for s in hulls.values()), default=math.inf),
+        "collisions": sum(1 for s in hulls.values() if s.min() < 0.0),
+        "vessels": vessels,
+        "qp": {"solves": len(qp_us), "median_us": percentile_us(qp_us, 50), "p99_us": percentile_us(qp_us, 99),
+               "fallbacks": fallbacks, "backend": settings.guidance.qp_backend, "form": "decentralized"},
+        "allocation": {"calls": len(alloc_us), "median_us": percentile_us(alloc_us, 50),
+                       "p99_us": percentile_us(alloc_us, 99)},
+        "wall_time_s": wall_s,
+        "realtime_factor": sim_time / wall_s if wall_s > 0 else 0.0,
+        "sitl": {
+            "speedup": speedup, "output": output,
+            "companions": {name: None if st is None else {
+                k: st.get(k) for k in ("cycle_us", "commands_sent", "link_losses", "counters", "link", "tracker",
+                                       "mode_changes")} for name, st in stats.items()},
+        },
+    }
+
+
+def read_stats(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, output: str = "guided",
+             config: Path | None = None, duration_s: float | None = None, quiet: bool = False) -> dict:
+    """Run the scenario over sockets; write and return summary.json's object."""
+    scenario = load_scenario(scenario_path)
+    settings = load_settings(config) if config else load_settings()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    truth = out_dir / "truth.jsonl"
+    truth.unlink(missing_ok=True)
+    duration = duration_s or scenario.duration_s
+    base = free_base_port(len(scenario.controlled))
+    procs: list[subprocess.Popen] = []
+    stats_paths = {v.name: out_dir / f"{v.name}.stats.json" for v in scenario.controlled}
+    for p in stats_paths.values():
+        p.unlink(missing_ok=True)
+    reader = TruthReader(truth)
+    wall_limit = duration / speedup * 2.0 + 30.0
+    t0 = time.monotonic()
+    failed = None
+    try:
+        sim = spawn(sim_command(scenario_path, base, truth, speedup, ["--duration", f"{duration:g}"]),
+                    out_dir / "sim_bridge.log")
+        procs.append(sim)
+        for i in range(len(scenario.controlled)):
+            wait_listening(base + 10 * i, 20.0, sim)
+        for i, v in enumerate(scenario.controlled):
+            cmd = companion_command(f"tcp:127.0.0.1:{base + 10 * i}", i, v, output, stats_paths[v.name], config,
+                                    ["--duration", f"{wall_limit + 10:g}"])
+            procs.append(spawn(cmd, out_dir / f"{v.name}.log"))
+        all_in_at = None
+        while True:
+            reader.read()
+            arr = arrivals(scenario, reader.rows, settings.guidance.arrival_radius_m)
+            t_sim = reader.rows[-1]["t_s"] if reader.rows else 0.0
+            if all_in_at is None and len(arr) == len(scenario.controlled):
+                all_in_at = max(arr.values())
+            if all_in_at is not None and t_sim - all_in_at >= SETTLE_AFTER_ARRIVAL_S:
+                break
+            if sim.poll() is not None:
+                break  # the simulator's duration is over
+            dead = [p for p in procs[1:] if p.poll() is not None]
+            if dead:
+                failed = f"companion exited with {dead[0].returncode} (see {out_dir}/*.log)"
+                break
+            if time.monotonic() - t0 > wall_limit:
+                failed = f"wall-clock limit {wall_limit:.0f} s reached at simulated {t_sim:.1f} s"
+                break
+            time.sleep(0.1)
+    finally:
+        stop_all(procs[1:] + procs[:1])   # companions first: they write their stats while the link is up
+    wall = time.monotonic() - t0
+    reader.read()
+    stats = {name: read_stats(p) for name, p in stats_paths.items()}
+    summary = summarize_sitl(scenario, settings, reader.rows, stats, wall, speedup=speedup, output=output)
+    if failed:
+        summary["sitl"]["failure"] = failed
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if not quiet:
+        verdict = "PASS" if passed(summary) and not failed else "FAIL"
+        print(f"{scenario.name} over MAVLink ({output}, {speedup:g}x): {verdict} min separation "
+              f"{summary['min_separation_m']:.3f} m, collisions {summary['collisions']}, sim "
+              f"{summary['sim_time_s']:.1f} s in {wall:.1f} s -> {out_dir / 'summary.json'}"
+              + (f" [{failed}]" if failed else ""))
+    return summary
+
+
+def demo(out_dir: Path) -> bool:
+    """Paper Case 2 with four companion processes over MAVLink; prints where the results are."""
+    scenario = REPO_ROOT / "config" / "scenarios" / "paper_case2.toml"
+    summary = run_sitl(scenario, Path(out_dir), speedup=DEMO_SPEEDUP, output="guided")
+    ok = passed(summary) and "failure" not in summary["sitl"]
+    print(f"SITL demo results (summary.json, truth.jsonl, per-companion logs and stats): {out_dir}")
+    return ok
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.sitl", description=__doc__.splitlines()[0])
+    ap.add_argument("scenario", type=Path)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--speedup", type=float, default=10.0, help="simulated seconds per wall second")
+    ap.add_argument("--output", choices=("guided", "actuators"), default="guided")
+    ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    args = ap.parse_args(argv)
+    if args.speedup <= 0:
+        ap.error("--speedup must be > 0")
+    try:
+        load_scenario(args.scenario)
+        if args.config:
+            load_settings(args.config)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        summary = run_sitl(args.scenario, args.out, speedup=args.speedup, output=args.output, config=args.config,
+                           duration_s=args.duration)
+    except KeyboardInterrupt:
+        print("interrupted: all processes stopped", file=sys.stderr)
+        return 1
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 1 if "failure" in summary["sitl"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
