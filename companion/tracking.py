@@ -152,6 +152,26 @@ def predict_state(x: np.ndarray, p: np.ndarray, dt_s: float, accel_psd_m2ps3: fl
     return kf_predict(x, p, F=transition(dt_s), Q=process_noise(dt_s, accel_psd_m2ps3))
 
 
+def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
+                       accel_psd_m2ps3: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Position (2,), velocity (2,) and sigma_pos = sqrt(largest eigenvalue of the 2x2 position
+    covariance) after dt_s: the position block of :func:`predict_state` in closed form.
+
+    The control loop calls this for every track on every cycle; the full 4x4 predict and a
+    general eigen-solver cost ~30 us a track, this ~3 us.
+    """
+    dt = dt_s
+    x0, x1, x2, x3 = x.tolist()
+    pos = np.array([x0 + dt * x2, x1 + dt * x3])
+    qn = accel_psd_m2ps3 * abs(dt) ** 3 / 3.0
+    # P_pos(dt) = P_pp + dt (P_pv + P_vp) + dt^2 P_vv + q |dt|^3 / 3 I
+    a = p[0, 0] + dt * (p[0, 2] + p[2, 0]) + dt * dt * p[2, 2] + qn
+    d = p[1, 1] + dt * (p[1, 3] + p[3, 1]) + dt * dt * p[3, 3] + qn
+    b = p[0, 1] + dt * (p[0, 3] + p[2, 1]) + dt * dt * p[2, 3]
+    lam = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    return pos, np.array([x2, x3]), math.sqrt(max(lam, 0.0))
+
+
 class Tracker:
     """Traffic tracks keyed by report ident; see the module docstring for the rules."""
 
@@ -292,11 +312,11 @@ class Tracker:
         """Every track predicted to t_s (tracks unchanged), disc enlarged by k * sigma_pos; sorted by ident."""
         out = []
         k = self.settings.disc_sigma_factor
+        q = self.settings.accel_psd_m2ps3
         for ident in sorted(self._tracks):
             tr = self._tracks[ident]
-            x, p = predict_state(tr.x, tr.p, t_s - tr.t_s, self.settings.accel_psd_m2ps3)
-            sigma = math.sqrt(max(float(np.linalg.eigvalsh(p[:2, :2])[-1]), 0.0))
-            out.append(Obstacle(ident=ident, pos_ned_m=x[:2].copy(), vel_ned_mps=x[2:].copy(),
+            pos, vel, sigma = predicted_position(tr.x, tr.p, t_s - tr.t_s, q)
+            out.append(Obstacle(ident=ident, pos_ned_m=pos, vel_ned_mps=vel,
                                 disc_radius_m=tr.last.disc_radius_m + k * sigma,
                                 hull_radius_m=tr.last.hull_radius_m, pos_sigma_m=sigma))
         return out

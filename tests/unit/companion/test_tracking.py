@@ -203,3 +203,17 @@ def test_that_tracking_settings_load_from_a_table_and_reject_out_of_range_values
     assert (s.expiry_s, s.reinit_after) == (60.0, 4)
     with pytest.raises(ConfigError, match="tracking.gate_probability"):
         from_mapping(TrackingSettings, {"gate_probability": 1.5}, source="companion.toml", prefix="tracking")
+
+
+def test_that_the_closed_form_position_prediction_matches_the_full_kalman_predict():
+    from companion.tracking import predict_state, predicted_position
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        L = rng.normal(size=(4, 4))
+        p = L @ L.T + 0.1 * np.eye(4)
+        x = rng.normal(size=4)
+        dt = float(rng.uniform(-2.0, 12.0))
+        xf, pf = predict_state(x, p, dt, 0.02)
+        pos, vel, sigma = predicted_position(x, p, dt, 0.02)
+        assert np.allclose(pos, xf[:2]) and np.allclose(vel, xf[2:])
+        assert sigma == pytest.approx(math.sqrt(np.linalg.eigvalsh(pf[:2, :2])[-1]), rel=1e-9)
