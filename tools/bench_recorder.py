@@ -75,6 +75,16 @@ def live_loop(res, name: str, cycles: int, period_s: float, out: Path, *, record
     return result
 
 
+def measure(quick: bool = False) -> dict:
+    """The tools.bench figures: caller-side cost of log_cycle (us) and the writer's CPU per cycle."""
+    res = run(load_scenario("config/scenarios/paper_case2.toml"), load_settings())
+    name = res.scenario.controlled[0].name
+    with tempfile.TemporaryDirectory() as tmp:
+        live = live_loop(res, name, 1000 if quick else 3000, 2e-3, Path(tmp) / "live.rrd", record=True)
+    return {"median": round(live["call_median_us"], 2), "p99": round(live["call_p99_us"], 2),
+            "writer_cpu_per_cycle_us": round(live["writer_cpu_per_cycle_us"], 1)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench_recorder", description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=3000)

@@ -184,6 +184,16 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
             "qp_solves": len(st["qp_us"]), "tracks_accepted": tracker["accepted"]}
 
 
+def measure(quick: bool = False) -> dict:
+    """The tools.bench figures: companion cycle (us) per AIS contact count, over real MAVLink."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = {}
+        for n in (1, 20, 100):
+            r = bench_one(n, 6.0 if quick else 20.0, 5.0, Path(tmp))
+            out[str(n)] = {"median": round(r["cycle_us"]["median"], 1), "p99": round(r["cycle_us"]["p99"], 1)}
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.companion_bench", description=__doc__.splitlines()[0])
     ap.add_argument("--contacts", type=int, nargs="+", default=[1, 20, 100])
