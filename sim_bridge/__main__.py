@@ -4,7 +4,9 @@ Controlled vessel i (scenario order among controlled vessels) is a MAVLink 2 TCP
 at 127.0.0.1:(P + 10 i), system id i + 1, component 1; traffic goes out as NMEA !AIVDM
 on TCP 127.0.0.1:(P + 1000) and as AIS_VESSEL on every endpoint. Physics runs at 50 Hz of
 simulated time, which advances at ``--speedup`` x the wall clock. ``--truth`` writes one
-JSON line per 0.1 s simulated. The run ends at ``--duration`` (simulated) or on
+JSON line per 0.1 s simulated; ``--record FILE.rrd [--recording-id ID]`` records the same 0.1 s
+samples (/world, /separations, autopilot texts and truth arrivals as /world/events) with
+companion.recorder.LiveRecorder. The run ends at ``--duration`` (simulated) or on
 SIGINT/SIGTERM, with the truth file flushed and exit code 0.
 
 ``--ardupilot-json`` hands the whole command line to :func:`sim_bridge.json_backend.main_json`.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import selectors
 import signal
 import sys
@@ -47,6 +50,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--ais-dropout", type=float, default=0.0, help="probability an AIS report is lost")
     p.add_argument("--seed", type=int, default=0, help="seed of AIS noise and drop-out")
     p.add_argument("--gcs-sysid", type=int, default=255, help="MAV_GCS_SYSID: who may send RC overrides")
+    p.add_argument("--record", type=Path, help="rerun recording (.rrd) of the true world every 0.1 s simulated")
+    p.add_argument("--recording-id", help="rerun recording id (share it with the companions' recordings)")
+    p.add_argument("--arrival-radius-m", type=float, default=0.5,
+                   help="a recorded arrival event when a controlled vessel is this close to its target")
     p.add_argument("--ekf-ready-s", type=float, default=3.0, help="simulated time until the EKF uses GPS")
     a = p.parse_args(argv)
     if a.speedup <= 0 or not 0.0 <= a.ais_dropout <= 1.0 or a.ais_interval_s <= 0 or a.ais_noise_m < 0:
@@ -84,6 +91,14 @@ class Bridge:
         self._nmea_count = 0
         self._next_peer_t = 0.0
         self.truth = open(args.truth, "w", buffering=1 << 16) if args.truth else None
+        self.recorder = None
+        if args.record:
+            from companion.recorder import LiveRecorder  # rerun only when recording
+            ctrl = [v.name for v in scenario.controlled]
+            self.recorder = LiveRecorder(args.record, app_id="usv_companion", recording_id=args.recording_id,
+                                         vessel_name=None, controlled=ctrl, fleet=ctrl)
+        self.arrival_radius_m = args.arrival_radius_m
+        self._arrived: set[str] = set()
         self.stop = False
         self.steps = 0
 
@@ -116,11 +131,24 @@ class Bridge:
         self.truth.write(json.dumps({"scenario": self.scenario.name, "vessels": vessels, "home": home}) + "\n")
 
     def write_truth(self) -> None:
-        ships = {}
-        for s in self.world.ships:
-            ships[s.name] = {"eta": [round(float(x), 6) for x in s.eta], "nu": [round(float(x), 6) for x in s.nu],
-                             "vel_ned": [round(float(x), 6) for x in s.vel_ned_mps]}
-        self.truth.write(json.dumps({"t_s": round(self.world.t_s, 6), "ships": ships}) + "\n")
+        """One truth sample to the JSONL file and the recording: the same rounded numbers in both, so a
+        review of the recording and a summary of the file agree to the last bit."""
+        t_s = round(self.world.t_s, 6)
+        etas = {s.name: [round(float(x), 6) for x in s.eta] for s in self.world.ships}
+        if self.truth is not None:
+            ships = {s.name: {"eta": etas[s.name], "nu": [round(float(x), 6) for x in s.nu],
+                              "vel_ned": [round(float(x), 6) for x in s.vel_ned_mps]} for s in self.world.ships}
+            self.truth.write(json.dumps({"t_s": t_s, "ships": ships}) + "\n")
+        if self.recorder is not None:
+            self.recorder.log_world(t_s, [(s.name, etas[s.name], s.disc_radius_m, s.hull_radius_m)
+                                          for s in self.world.ships])
+            for v in self.scenario.controlled:
+                e = etas[v.name]
+                if v.name not in self._arrived and v.target_m is not None and \
+                        math.hypot(e[0] - v.target_m[0], e[1] - v.target_m[1]) < self.arrival_radius_m:
+                    self._arrived.add(v.name)
+                    self.recorder.log_event(t_s, "INFO", f"{v.name} within {self.arrival_radius_m:g} m of its "
+                                            "target (truth)", kind="arrival")
 
     # ------------------------------------------------------------ simulation
     def physics_step(self) -> None:
@@ -133,8 +161,13 @@ class Bridge:
             outputs.append(out)
         self.world = step_world(self.models, self.world, taus, PHYSICS_DT_S)
         self.steps += 1
-        if self.truth is not None and self.steps % TRUTH_EVERY == 0:
+        if (self.truth is not None or self.recorder is not None) and self.steps % TRUTH_EVERY == 0:
             self.write_truth()
+        if self.recorder is not None:
+            for ep, out in zip(self.endpoints, outputs):
+                for severity, text in out.texts:
+                    level = "ERROR" if severity <= 3 else "WARN" if severity == 4 else "INFO"
+                    self.recorder.log_event(t, level, f"{ep.name}: {text}", kind="autopilot")
         self._telemetry(outputs)
 
     def _telemetry(self, outputs: list[ap.StepOutput]) -> None:
@@ -190,6 +223,8 @@ class Bridge:
         if self.truth is not None:
             self.truth.flush()
             self.truth.close()
+        if self.recorder is not None:
+            self.recorder.close()  # after the loop: every sample in the truth file is in the recording too
         for ep in self.endpoints:
             ep.close()
         self.nmea.close()

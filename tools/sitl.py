@@ -1,7 +1,7 @@
 """Software in the loop over real sockets: sim_bridge plus one companion process per controlled vessel.
 
     python -m tools.sitl config/scenarios/paper_case1.toml --out runs/sitl1 [--speedup K]
-        [--output guided|actuators]
+        [--output guided|actuators] [--via-mavproxy] [--no-record]
 
 Every process is its own OS process (and process group) talking MAVLink over loopback TCP on free
 ports. The run ends when every controlled vessel has come within the arrival radius of its target
@@ -9,7 +9,12 @@ ports. The run ends when every controlled vessel has come within the arrival rad
 are stopped (SIGTERM, then SIGKILL). ``summary.json`` has the schema of tools.run_scenario: the
 separations and paths from the simulator's ground truth, arrivals, extremes, mode times and QP
 timings from the stats file each companion writes at exit; an added ``sitl`` key holds the
-companions' link counters. Exit codes: 0 ran (see summary.json), 1 a process failed, 2 bad input.
+companions' link counters, the shared rerun ``recording_id`` and the ``recordings`` written
+(names in the out dir: world.rrd from the simulator's truth, <vessel>.rrd from each companion;
+open them together as one encounter with ``rerun OUT/*.rrd``, review with ``python -m tools.review
+OUT/*.rrd``). ``--via-mavproxy`` puts one MAVProxy per vessel between the simulator and the companion
+(``--master tcp:`` the vessel's endpoint, ``--out udpout:`` the companion's ``udpin:``), as on a boat
+where MAVProxy is the router. Exit codes: 0 ran (see summary.json), 1 a process failed, 2 bad input.
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ import signal
 import socket
 import subprocess
 import sys
+import shutil
 import time
+import uuid
 from pathlib import Path
 from typing import Sequence
 
@@ -39,6 +46,8 @@ from tools.run_scenario import RunResult, passed
 SETTLE_AFTER_ARRIVAL_S = 2.0   # simulated
 STOP_GRACE_S = 5.0             # wall: SIGTERM, then SIGKILL
 DEMO_SPEEDUP = 8.0
+WORLD_RECORDING = "world.rrd"
+UDP_OFFSET = 5                 # companion i listens for its MAVProxy on udp P + 10 i + 5
 
 
 def port_free(port: int) -> bool:
@@ -50,22 +59,34 @@ def port_free(port: int) -> bool:
     return True
 
 
+def udp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def free_base_port(n_vessels: int, tries: int = 200) -> int:
-    """A base port P with P + 10 i (i < n) and the AIS port P + 1000 all free."""
+    """A base port P with tcp P + 10 i, udp P + 10 i + 5 (i < n) and tcp P + 1000 all free."""
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(tries):
         p = rng.randrange(20_000, 50_000, 10)
-        if all(port_free(p + 10 * i) for i in range(n_vessels)) and port_free(p + 1000):
+        if all(port_free(p + 10 * i) and udp_port_free(p + 10 * i + UDP_OFFSET) for i in range(n_vessels)) \
+                and port_free(p + 1000):
             return p
     raise RuntimeError("no free block of loopback ports")
 
 
-def spawn(cmd: Sequence[str], log_path: Path) -> subprocess.Popen:
-    """Start a process in its own process group, stdout and stderr to ``log_path``."""
+def spawn(cmd: Sequence[str], log_path: Path, cwd: Path = REPO_ROOT, env: dict[str, str] | None = None) \
+        -> subprocess.Popen:
+    """Start a process in its own process group, stdout and stderr to ``log_path``; ``env`` is added
+    to this process's environment."""
     log = log_path.open("wb")
     try:
-        return subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
-                                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=cwd, stdin=subprocess.DEVNULL,
+                                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
     finally:
         log.close()
 
@@ -120,6 +141,33 @@ def companion_command(connect: str, vessel_index: int, vessel, output: str, stat
     if config is not None:
         cmd += ["--config", str(config)]
     return cmd + list(extra)
+
+
+def mavproxy_script() -> Path | None:
+    """MAVProxy's mavproxy.py: beside this interpreter (the venv's bin) first, else on PATH."""
+    here = Path(sys.executable).parent / "mavproxy.py"
+    if here.is_file():
+        return here
+    found = shutil.which("mavproxy.py")
+    return Path(found) if found else None
+
+
+def mavproxy_command(script: Path, master_port: int, out_port: int, state_dir: Path) -> list[str]:
+    """MAVProxy as a bare router: no modules (no parameter or mission download of its own), no
+    stream-rate requests (the companion sets its own), no logs (``--no-state``; the state dir
+    only keeps anything it might still write out of the repository)."""
+    return [str(script), "--master", f"tcp:127.0.0.1:{master_port}", "--out", f"udpout:127.0.0.1:{out_port}",
+            "--daemon", "--non-interactive", "--nowait", "--no-state", "--state-basedir", str(state_dir),
+            "--default-modules", "", "--streamrate", "-1"]
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a live process so far (Linux /proc), None where unknown."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 class TruthReader:
@@ -238,33 +286,63 @@ def read_stats(path: Path) -> dict | None:
 
 
 def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, output: str = "guided",
-             config: Path | None = None, duration_s: float | None = None, quiet: bool = False) -> dict:
-    """Run the scenario over sockets; write and return summary.json's object."""
+             config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
+             record: bool = True, via_mavproxy: bool = False) -> dict:
+    """Run the scenario over sockets; write and return summary.json's object.
+
+    ``record``: every process writes a rerun recording into ``out_dir`` under one recording id.
+    ``via_mavproxy``: each companion talks to its autopilot through a MAVProxy process.
+    """
     scenario = load_scenario(scenario_path)
     settings = load_settings(config) if config else load_settings()
     out_dir.mkdir(parents=True, exist_ok=True)
     truth = out_dir / "truth.jsonl"
     truth.unlink(missing_ok=True)
     duration = duration_s or scenario.duration_s
+    script = mavproxy_script() if via_mavproxy else None
+    if via_mavproxy and script is None:
+        raise RuntimeError("--via-mavproxy: mavproxy.py is neither beside the interpreter nor on PATH")
     base = free_base_port(len(scenario.controlled))
     procs: list[subprocess.Popen] = []
     stats_paths = {v.name: out_dir / f"{v.name}.stats.json" for v in scenario.controlled}
-    for p in stats_paths.values():
+    recordings = {None: out_dir / WORLD_RECORDING, **{v.name: out_dir / f"{v.name}.rrd" for v in scenario.controlled}}
+    recording_id = str(uuid.uuid4()) if record else None
+    for p in [*stats_paths.values(), *recordings.values()]:
         p.unlink(missing_ok=True)
     reader = TruthReader(truth)
     wall_limit = duration / speedup * 2.0 + 30.0
     t0 = time.monotonic()
     failed = None
+    companions: list[subprocess.Popen] = []
+    routers: dict[str, subprocess.Popen] = {}
+    router_cpu: dict[str, float | None] = {}
     try:
-        sim = spawn(sim_command(scenario_path, base, truth, speedup, ["--duration", f"{duration:g}"]),
-                    out_dir / "sim_bridge.log")
+        sim_extra = ["--duration", f"{duration:g}"]
+        if record:
+            sim_extra += ["--record", str(recordings[None]), "--recording-id", recording_id,
+                          "--arrival-radius-m", f"{settings.guidance.arrival_radius_m:g}"]
+        sim = spawn(sim_command(scenario_path, base, truth, speedup, sim_extra), out_dir / "sim_bridge.log")
         procs.append(sim)
         for i in range(len(scenario.controlled)):
             wait_listening(base + 10 * i, 20.0, sim)
         for i, v in enumerate(scenario.controlled):
-            cmd = companion_command(f"tcp:127.0.0.1:{base + 10 * i}", i, v, output, stats_paths[v.name], config,
-                                    ["--duration", f"{wall_limit + 10:g}"])
-            procs.append(spawn(cmd, out_dir / f"{v.name}.log"))
+            extra = ["--duration", f"{wall_limit + 10:g}"]
+            if record:
+                extra += ["--record", str(recordings[v.name]), "--recording-id", recording_id]
+            # Through MAVProxy the companion listens (udpin) and hears the autopilot's traffic first,
+            # which gives pymavlink the address to answer; it is started before its router.
+            connect = (f"udpin:127.0.0.1:{base + 10 * i + UDP_OFFSET}" if via_mavproxy
+                       else f"tcp:127.0.0.1:{base + 10 * i}")
+            companions.append(spawn(companion_command(connect, i, v, output, stats_paths[v.name], config, extra),
+                                    out_dir / f"{v.name}.log"))
+            procs.append(companions[-1])
+            if via_mavproxy:
+                state = out_dir / f"mavproxy-{v.name}"
+                state.mkdir(exist_ok=True)
+                # HOME too: MAVProxy makes ~/.mavproxy and runs ~/.mavinit.scr; keep both inside the run
+                routers[v.name] = spawn(mavproxy_command(script, base + 10 * i, base + 10 * i + UDP_OFFSET, state),
+                                        out_dir / f"mavproxy-{v.name}.log", cwd=state, env={"HOME": str(state)})
+                procs.append(routers[v.name])
         all_in_at = None
         while True:
             reader.read()
@@ -278,28 +356,48 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
                 break  # the simulator's duration is over
             dead = [p for p in procs[1:] if p.poll() is not None]
             if dead:
-                failed = f"companion exited with {dead[0].returncode} (see {out_dir}/*.log)"
+                who = "MAVProxy" if dead[0] in routers.values() else "companion"
+                failed = f"{who} exited with {dead[0].returncode} (see {out_dir}/*.log)"
                 break
             if time.monotonic() - t0 > wall_limit:
                 failed = f"wall-clock limit {wall_limit:.0f} s reached at simulated {t_sim:.1f} s"
                 break
             time.sleep(0.1)
     finally:
-        stop_all(procs[1:] + procs[:1])   # companions first: they write their stats while the link is up
+        router_cpu = {name: cpu_seconds(p.pid) for name, p in routers.items()}
+        # companions first (they write their stats and recordings while the link is up), then the routers
+        stop_all([*companions, *routers.values(), *procs[:1]])
     wall = time.monotonic() - t0
     reader.read()
     stats = {name: read_stats(p) for name, p in stats_paths.items()}
     summary = summarize_sitl(scenario, settings, reader.rows, stats, wall, speedup=speedup, output=output)
+    summary["sitl"]["recording_id"] = recording_id
+    summary["sitl"]["recordings"] = [p.name for p in recordings.values() if p.exists()] if record else []
+    summary["sitl"]["via_mavproxy"] = via_mavproxy
+    if via_mavproxy:
+        summary["sitl"]["mavproxy"] = {name: {"cpu_s": router_cpu.get(name), "script": str(script)}
+                                       for name in routers}
     if failed:
         summary["sitl"]["failure"] = failed
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if not quiet:
         verdict = "PASS" if passed(summary) and not failed else "FAIL"
-        print(f"{scenario.name} over MAVLink ({output}, {speedup:g}x): {verdict} min separation "
+        via = ", via MAVProxy" if via_mavproxy else ""
+        print(f"{scenario.name} over MAVLink ({output}, {speedup:g}x{via}): {verdict} min separation "
               f"{summary['min_separation_m']:.3f} m, collisions {summary['collisions']}, sim "
               f"{summary['sim_time_s']:.1f} s in {wall:.1f} s -> {out_dir / 'summary.json'}"
               + (f" [{failed}]" if failed else ""))
     return summary
+
+
+def recordings_hint(out_dir: Path, summary: dict) -> str:
+    """Where a run's recordings are and how to open and review them."""
+    names = summary["sitl"].get("recordings") or []
+    if not names:
+        return f"no recordings in {out_dir}"
+    return (f"recordings ({', '.join(names)}; recording id {summary['sitl']['recording_id']}) in {out_dir}: "
+            f"open them as one encounter with `rerun {out_dir}/*.rrd`, review with "
+            f"`python -m tools.review {out_dir}/*.rrd`")
 
 
 def demo(out_dir: Path) -> bool:
@@ -308,6 +406,7 @@ def demo(out_dir: Path) -> bool:
     summary = run_sitl(scenario, Path(out_dir), speedup=DEMO_SPEEDUP, output="guided")
     ok = passed(summary) and "failure" not in summary["sitl"]
     print(f"SITL demo results (summary.json, truth.jsonl, per-companion logs and stats): {out_dir}")
+    print(recordings_hint(Path(out_dir), summary))
     return ok
 
 
@@ -319,6 +418,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--output", choices=("guided", "actuators"), default="guided")
     ap.add_argument("--config", type=Path, default=None)
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    ap.add_argument("--via-mavproxy", action="store_true", help="route each companion's link through MAVProxy")
+    ap.add_argument("--no-record", action="store_true", help="write no rerun recordings")
     args = ap.parse_args(argv)
     if args.speedup <= 0:
         ap.error("--speedup must be > 0")
@@ -331,13 +432,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         summary = run_sitl(args.scenario, args.out, speedup=args.speedup, output=args.output, config=args.config,
-                           duration_s=args.duration)
+                           duration_s=args.duration, record=not args.no_record, via_mavproxy=args.via_mavproxy)
     except KeyboardInterrupt:
         print("interrupted: all processes stopped", file=sys.stderr)
         return 1
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    print(recordings_hint(args.out, summary))
     return 1 if "failure" in summary["sitl"] else 0
 
 

@@ -66,11 +66,7 @@ hull_radius_m = 1.0
 
 
 def _fixture(name: str) -> Path:
-    for p in (os.environ.get("ARDUROVER_FIXTURES"), REPO / "tests" / "fixtures" / "ardurover",
-              "/work/shared/fixtures/ardurover"):
-        if p and Path(p, name).exists():
-            return Path(p, name)
-    pytest.skip("ArduRover fixtures not found (set ARDUROVER_FIXTURES)")
+    return Path(os.environ["ARDUROVER_FIXTURES"], name)
 
 
 def _captured(name: str) -> list[bytes]:

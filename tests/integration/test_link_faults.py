@@ -3,6 +3,7 @@ a stream full of garbage, bad CRCs, NaN fields, unknown message ids and stranger
 
 from __future__ import annotations
 
+import os
 import json
 import math
 import signal
@@ -24,7 +25,7 @@ from tools.companion_bench import FakeAutopilot
 from tools.sitl import free_base_port, sim_command, spawn, stop_all, wait_listening
 
 pytestmark = pytest.mark.integration
-FIXTURES = Path("/work/shared/fixtures/ardurover")
+FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 
 
 class PausingProxy:

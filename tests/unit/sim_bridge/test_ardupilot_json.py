@@ -18,15 +18,7 @@ from sim_bridge.ardupilot_json import (
 )
 
 
-def _fixture_dir() -> Path:
-    for p in (os.environ.get("ARDUROVER_FIXTURES"), Path(__file__).parents[2] / "fixtures" / "ardurover",
-              "/work/shared/fixtures/ardurover"):
-        if p and Path(p, "json_servo_packets.bin").exists():
-            return Path(p)
-    pytest.skip("ArduRover fixtures not found (set ARDUROVER_FIXTURES)")
-
-
-FIX = _fixture_dir()
+FIX = Path(os.environ["ARDUROVER_FIXTURES"])
 BOOT = FIX / "json_servo_packets.bin"
 GUIDED = FIX / "json_servo_packets_guided_52400-54399.bin"
 

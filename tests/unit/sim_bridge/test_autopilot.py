@@ -19,7 +19,7 @@ from companion.vessel import VesselModel, load_vessel, rk4_step, wrap_pi  # noqa
 from sim_bridge import autopilot as ap  # noqa: E402
 from sim_bridge.mavlink_endpoint import DEFAULT_INTERVALS_S, Client, Endpoint, GeoBatch, ShipView  # noqa: E402
 
-FIXTURES = Path("/work/shared/fixtures/ardurover")
+FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 GUIDED_TLOG = FIXTURES / "motorboat_guided_ais.tlog"
 MANUAL_TLOG = FIXTURES / "motorboat_manual_rc_override.tlog"
 VESSEL = load_vessel("cybership2")

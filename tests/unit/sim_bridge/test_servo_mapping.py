@@ -27,14 +27,9 @@ D = math.radians
 
 
 def _guided_packets() -> dict[int, tuple[int, ...]]:
-    for p in (os.environ.get("ARDUROVER_FIXTURES"), Path(__file__).parents[2] / "fixtures" / "ardurover",
-              "/work/shared/fixtures/ardurover"):
-        f = Path(p or "", "json_servo_packets_guided_52400-54399.bin")
-        if p and f.exists():
-            blob = f.read_bytes()
-            rows = [struct.unpack_from("<HHI16H", blob, i) for i in range(0, len(blob), 40)]
-            return {r[2]: tuple(r[3:]) for r in rows}
-    pytest.skip("ArduRover fixtures not found (set ARDUROVER_FIXTURES)")
+    blob = Path(os.environ["ARDUROVER_FIXTURES"], "json_servo_packets_guided_52400-54399.bin").read_bytes()
+    rows = [struct.unpack_from("<HHI16H", blob, i) for i in range(0, len(blob), 40)]
+    return {r[2]: tuple(r[3:]) for r in rows}
 
 
 def hand_tau_two_aft_azimuths(force_each_n: float, azimuth_rad: float) -> np.ndarray:

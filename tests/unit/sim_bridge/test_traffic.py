@@ -24,7 +24,7 @@ from sim_bridge.traffic import (  # noqa: E402
 )
 from sim_bridge.world import WorldState, initial_world  # noqa: E402
 
-CAPTURE = Path("/work/shared/fixtures/ardurover/motorboat_guided_ais.tlog")
+CAPTURE = Path(os.environ["ARDUROVER_FIXTURES"]) / "motorboat_guided_ais.tlog"
 LAT_LSB_M = 111_000 / 600_000  # AIS 1/10000 minute of latitude, ~0.19 m
 
 

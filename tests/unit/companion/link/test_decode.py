@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -16,7 +17,7 @@ from companion import geodesy
 from companion.link import decode
 from companion.link.settings import LinkSettings
 
-FIXTURES = Path("/work/shared/fixtures/ardurover")
+FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 GUIDED_TLOG = FIXTURES / "motorboat_guided_ais.tlog"
 SETTINGS = LinkSettings()
 

@@ -3,6 +3,7 @@ and against PWM values worked out by hand from config/vessels/cybership2.toml.""
 
 from __future__ import annotations
 
+import os
 import math
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from pymavlink.dialects.v20 import all as mavlink
 from companion.link import encode
 from companion.vessel import load_vessel
 
-FIXTURES = Path("/work/shared/fixtures/ardurover")
+FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 GCS_SENT = 3  # tlog link bits of frames the ground station sent
 
 
