@@ -190,11 +190,28 @@ def _alteration_rad(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, 
     lo, hi, step = (math.radians(a) for a in (settings.min_alteration_deg, settings.max_alteration_deg,
                                               settings.alteration_step_deg))
     n = int(math.floor((hi - lo) / step + 1e-9))
-    for a in [lo + i * step for i in range(n + 1)] + [hi]:
+
+    def clears(a: float) -> bool:
         v = rotate_starboard(desired_vel_ned_mps, side * a)
-        if _clears(settings, v, own_pos_ned_m, other_pos_ned_m, other_vel_ned_mps, radii_sum_m, pass_astern):
-            return side * a
+        return _clears(settings, v, own_pos_ned_m, other_pos_ned_m, other_vel_ned_mps, radii_sum_m, pass_astern)
+
+    prev = None
+    for a in [lo + i * step for i in range(n + 1)] + [hi]:
+        if clears(a):
+            if prev is None:
+                return side * a
+            # Refine between the last failing and the first clearing step, so the alteration is
+            # continuous in the geometry: a 5 deg jump in U' kicks the PD loop's sway force to its limit.
+            bad, good = prev, a
+            for _ in range(_REFINE_ITERATIONS):
+                mid = 0.5 * (bad + good)
+                bad, good = (bad, mid) if clears(mid) else (mid, good)
+            return side * good
+        prev = a
     return side * hi
+
+
+_REFINE_ITERATIONS = 6  # 5 deg / 2^6 = 0.08 deg
 
 
 def _clears(settings: ColregsSettings, v: np.ndarray, own_pos_ned_m: np.ndarray, other_pos_ned_m: np.ndarray,
