@@ -56,3 +56,19 @@ def test_that_case_2_passes_over_mavlink_in_guided_mode(tmp_path):
 @pytest.mark.slow
 def test_that_case_2_passes_over_mavlink_with_actuator_output(tmp_path):
     check(run_sitl(CASE2, tmp_path, speedup=10.0, output="actuators", quiet=True), tmp_path, 4)
+
+
+OWN_SCENARIOS = ["head_on", "crossing", "overtaking", "circle8", "traffic_crossing", "head_on_traffic",
+                 pytest.param("static_cluster", marks=pytest.mark.skip(
+                     reason="over MAVLink the rocks are AIS contacts: each tracked disc grows by 2 sigma of the "
+                            "3 m report noise, which closes the cluster's 10 m gaps (a local minimum, not a "
+                            "collision: min separation stays > 2 m). Charted static obstacles are not an input yet."))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("output", ["guided", "actuators"])
+@pytest.mark.parametrize("name", OWN_SCENARIOS)
+def test_that_our_scenarios_pass_over_mavlink(tmp_path, name, output):
+    path = CONFIG_DIR / "scenarios" / f"{name}.toml"
+    n = sum(1 for v in run_scenario.load_scenario(path).vessel if v.controlled)
+    check(run_sitl(path, tmp_path, speedup=10.0, output=output, quiet=True), tmp_path, n)
