@@ -29,6 +29,7 @@ from companion.scenario import Scenario, load_scenario
 from companion.settings import CompanionSettings, load_settings
 from companion.vessel import load_vessel
 from sim_bridge.world import WorldState, initial_world, models_for, step_world
+from tools.encounters import encounter_metrics
 
 DT_CONTROL_S = 0.1       # 10 Hz, the companion's rate over MAVLink
 PHYSICS_SUBSTEPS = 2     # RK4 at 20 Hz
@@ -78,8 +79,13 @@ def obstacles_for(world: WorldState, own: str) -> list[Obstacle]:
 
 
 def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float = DT_CONTROL_S,
-        progress: Callable[[float], None] | None = None) -> RunResult:
-    """Simulate until every controlled vessel has arrived (plus a short settle) or duration_s."""
+        progress: Callable[[float], None] | None = None, perception=None) -> RunResult:
+    """Simulate until every controlled vessel has arrived (plus a short settle) or duration_s.
+
+    ``perception``: an object with ``obstacles(world, own, t_s) -> list[Obstacle]`` (e.g.
+    tools.perception.NoisyAis) used instead of perfect knowledge (:func:`obstacles_for`).
+    """
+    see = obstacles_for if perception is None else (lambda w, own: perception.obstacles(w, own, w.t_s))
     models = models_for(scenario)
     params = {v.name: PilotParams.build(settings, load_vessel(v.model), disc_radius_m=v.disc_radius_m,
                                         hull_radius_m=v.hull_radius_m, cruise_speed_mps=v.cruise_speed_mps)
@@ -102,11 +108,11 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
         res.t_s.append(t)
         if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
             break
-        overrides = _centralized_velocities(params, memory, world, goals, t) if centralized else {}
+        overrides = _centralized_velocities(params, memory, world, goals, t, see) if centralized else {}
         taus = {}
         for name, p in params.items():
             ship = world.ship(name)
-            out, memory[name] = pilot_step(p, memory[name], ship.eta, ship.nu, obstacles_for(world, name),
+            out, memory[name] = pilot_step(p, memory[name], ship.eta, ship.nu, see(world, name),
                                            goals[name], t, overrides.get(name))
             res.outputs[name].append(out)
             taus[name] = out.allocation.tau_achieved
@@ -122,7 +128,8 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     return res
 
 
-def _centralized_velocities(params, memory, world: WorldState, goals, t: float) -> dict[str, np.ndarray]:
+def _centralized_velocities(params, memory, world: WorldState, goals, t: float,
+                            see=obstacles_for) -> dict[str, np.ndarray]:
     """Eq. 11 over all controlled vessels at once; traffic constrains each with its own velocity."""
     names = list(params)
     g = next(iter(params.values())).settings.guidance
@@ -130,7 +137,7 @@ def _centralized_velocities(params, memory, world: WorldState, goals, t: float) 
     for name in names:
         ship = world.ship(name)
         plan = plan_velocity(params[name], memory[name], ship.eta, ship.vel_ned_mps,
-                             obstacles_for(world, name), goals[name], t)
+                             see(world, name), goals[name], t)
         U.append(plan[4])
         pos.append(ship.eta[:2])
         radii.append(params[name].disc_radius_m)
@@ -180,6 +187,7 @@ def summarize(res: RunResult) -> dict:
                 "time_arrived_s": time_in["arrived"],
             })
         vessels[v.name] = entry
+    encounters, compliance = encounter_metrics(res)
     return {
         "scenario": res.scenario.name,
         "sim_time_s": float(res.t_s[-1]) if res.t_s else 0.0,
@@ -194,6 +202,8 @@ def summarize(res: RunResult) -> dict:
                        "p99_us": percentile_us(alloc_us, 99)},
         "wall_time_s": res.wall_s,
         "realtime_factor": (res.t_s[-1] / res.wall_s) if res.wall_s > 0 and res.t_s else 0.0,
+        "encounters": encounters,
+        "colregs": compliance,
     }
 
 
