@@ -43,7 +43,7 @@ from companion.obstacle import Obstacle
 class TrackingSettings:
     """Config section ``[tracking]``."""
 
-    accel_psd_m2ps3: float = spec(0.02, unit="m^2/s^3", lo=0.0, lo_open=True,
+    accel_psd_m2ps3: float = spec(0.005, unit="m^2/s^3", lo=0.0, lo_open=True,
                                   doc="spectral density q of the white acceleration driving each track")
     default_pos_sigma_m: float = spec(3.0, unit="m", lo=0.0, lo_open=True,
                                       doc="position noise (1 sigma, per axis) of a report that gives none")

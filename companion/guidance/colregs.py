@@ -297,6 +297,18 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     return roles, ColregsMemory(kept)
 
 
+_PAST_RELATIVE_SPEED_MPS = 0.05  # below this the pair is stalled, not passing: keep the bias
+
+
+def _past(own_pos: np.ndarray, own_vel_ned_mps: np.ndarray, ob: Obstacle) -> bool:
+    """True once the CPA with ``ob`` is behind (tcpa <= 0) and the vessels really move relative
+    to each other; a stalled pair keeps its bias, which is what breaks a symmetric deadlock."""
+    rel = np.asarray(ob.vel_ned_mps, float) - np.asarray(own_vel_ned_mps, float)
+    if math.hypot(rel[0], rel[1]) < _PAST_RELATIVE_SPEED_MPS:
+        return False
+    return cpa(own_pos, own_vel_ned_mps, ob.pos_ned_m, ob.vel_ned_mps)[1] <= 0.0
+
+
 def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
               own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle],
               roles: Mapping[str, Role], *, own_disc_radius_m: float = 0.0) -> np.ndarray:
@@ -305,10 +317,10 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
     Each manoeuvring contact asks for an alteration; any starboard request wins and the
     largest is taken (starboard is the common direction of every rule); only when all requests
     are to port (overtaking a vessel that is on own starboard bow) the largest port one.
-    own_vel_ned_mps is unused today (the candidate velocities are rotations of U), kept so the
-    signature matches assess.
+    A contact whose closest approach is already past (range not closing at a real relative
+    speed) asks for nothing, even while its role is still held: otherwise a vessel abeam at a
+    steady range keeps own turned away for as long as the range does not open.
     """
-    del own_vel_ned_mps
     desired = np.asarray(desired_vel_ned_mps, float)
     if not settings.enabled or math.hypot(*desired) < 1e-9:
         return desired.copy()
@@ -316,7 +328,7 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
     requests = []
     for ob in obstacles:
         role = roles.get(ob.ident, "none")
-        if role not in MANOEUVRING_ROLES:
+        if role not in MANOEUVRING_ROLES or _past(own_pos, own_vel_ned_mps, ob):
             continue
         radii = own_disc_radius_m + ob.disc_radius_m
         if role == "give_way":

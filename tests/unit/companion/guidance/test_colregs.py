@@ -288,3 +288,20 @@ def test_that_colregs_settings_load_from_a_table_and_reject_bad_values():
         from_mapping(ColregsSettings, {"overtaking_abaft_deg": 45.0}, source="companion.toml", prefix="colregs")
     with pytest.raises(ConfigError, match="min_alteration_deg"):
         from_mapping(ColregsSettings, {"min_alteration_deg": 80.0, "max_alteration_deg": 60.0}, source="c.toml")
+
+
+def test_that_a_contact_past_its_closest_approach_asks_for_no_turn_even_with_its_role_held():
+    # own heads north at 0.4 m/s; a slower vessel 5 m to starboard, same course: range steady
+    # (tcpa = 0 at 0.25 m/s relative speed), which never "opens" to release the role
+    own_vel = vel(0, 0.4)
+    slow = contact("s", (0.0, 5.0), vel(0, 0.15))
+    assert cpa(ORIGIN, own_vel, slow.pos_ned_m, slow.vel_ned_mps)[1] <= 0.0
+    u = manoeuvre(S, own_vel, ORIGIN, own_vel, NORTH, [slow], {"s": "stand_on_acting"})
+    np.testing.assert_allclose(u, own_vel)
+
+
+def test_that_a_stalled_pair_keeps_its_starboard_bias():
+    # both stopped nose to nose: no relative motion, so the bias that breaks the deadlock stays
+    other = contact("o", (6.0, 0.0), vel(180, 0.0))
+    u = manoeuvre(S, vel(0, 0.4), ORIGIN, vel(0, 0.0), NORTH, [other], {"o": "head_on"})
+    assert course_change_deg(vel(0), u) >= S.min_alteration_deg - 1e-9
