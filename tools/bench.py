@@ -51,10 +51,15 @@ def bench_qp(n: int, rng) -> dict:
     for backend in BACKENDS:
         out[backend] = {}
         for k in (1, 5, 20, 100):
-            cases = [(rng.uniform(-0.4, 0.4, 2), random_obstacles(rng, k)) for _ in range(min(n, 200))]
+            if backend == "proxsuite" and k == 100:
+                # one of ten random k = 100 instances took 119 s here (tight tolerances + duality-gap check)
+                out[backend][str(k)] = "skipped: single solves of minutes seen"
+                continue
+            n_cases = 50 if backend == "proxsuite" else min(n, 200)
+            cases = [(rng.uniform(-0.4, 0.4, 2), random_obstacles(rng, k)) for _ in range(n_cases)]
             # timing the solver call alone: the QP as the pilot builds it, solve_us measured inside
             samples = []
-            reps = max(1, n // len(cases)) if backend != "proxsuite" or k < 100 else 1
+            reps = 1 if backend == "proxsuite" else max(1, n // len(cases))
             for U, obs in cases:
                 for _ in range(reps):
                     samples.append(avoid(U, np.zeros(2), 3.5, obs, h_s=6.0, margin_m=0.3, max_speed_mps=0.55,
@@ -69,7 +74,8 @@ def bench_centralized(n: int, rng) -> dict:
         out[backend] = {}
         for N in (4, 20):
             samples = []
-            for _ in range(n if N == 4 else max(5, n // 20)):
+            count = n if N == 4 else max(5, n // 20)
+            for _ in range(min(count, 20) if backend == "proxsuite" else count):
                 pos = rng.uniform(-20, 20, (N, 2))
                 U = rng.uniform(-0.4, 0.4, (N, 2))
                 samples.append(avoid_centralized(U, pos, np.full(N, 1.0), [], h_s=6.0, margin_m=0.3,
