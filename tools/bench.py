@@ -3,7 +3,9 @@
     python -m tools.bench [--quick] [--out FILE.json]
 
 Keys: qp_us.<backend>.<k>.{median,p99} (decentralized eq. 11 with k obstacle rows),
-centralized_us.<backend>.<N>.{median,p99}, allocation_us.{median,p99}, step_us.{median,p99}
+centralized_us.<backend>.<N>.{median,p99}, allocation_us.{median,p99} (one call on the inputs
+the pilot gave it in paper Case 2), allocation_random_walk_us (a random walk of mostly
+saturated tau, the hard end), step_us.{median,p99}
 (one vessel's whole pilot step), realtime_factor_case2, and, when their tools are present,
 companion_cycle_us.<contacts>.{median,p99} and recorder_log_cycle_us.{median,p99}.
 Run it on a quiet machine: the figures are wall-clock.
@@ -112,10 +114,21 @@ def bench_step(n: int, rng) -> dict:
     return _stats(samples)
 
 
-def realtime_factor_case2() -> float:
+def case2() -> tuple[float, dict]:
+    """Real-time factor of paper Case 2, and one allocation call timed on the exact inputs the
+    pilot gave it there (each vessel's tau and previous azimuths, replayed in order)."""
     from tools.run_scenario import run
     res = run(load_scenario("config/scenarios/paper_case2.toml"), load_settings())
-    return round(res.t_s[-1] / res.wall_s, 1)
+    vc = load_vessel("cybership2")
+    samples = []
+    for outs in res.outputs.values():
+        az = np.zeros(len(vc.actuator))
+        for o in outs:
+            t0 = time.perf_counter()
+            allocate(vc.actuator, vc.allocation, o.tau_body, az)
+            samples.append((time.perf_counter() - t0) * 1e6)
+            az = o.allocation.azimuth_rad
+    return round(res.t_s[-1] / res.wall_s, 1), _stats(samples)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,10 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "qp_us": bench_qp(n, rng),
         "centralized_us": bench_centralized(n // 5, rng),
-        "allocation_us": bench_allocation(n, rng),
+        "allocation_random_walk_us": bench_allocation(n, rng),
         "step_us": bench_step(n, rng),
-        "realtime_factor_case2": realtime_factor_case2(),
     }
+    result["realtime_factor_case2"], result["allocation_us"] = case2()
     try:
         from tools import companion_bench
         result["companion_cycle_us"] = companion_bench.measure(quick=args.quick)
