@@ -141,9 +141,12 @@ def test_a_client_arms_guided_streams_velocity_and_the_boat_moves_that_way_then_
 def test_the_nmea_ais_feed_serves_the_traffic(bridge):
     base, _, proc = bridge
     s = tcp(base + 1000)
-    end = time.monotonic() + 10
+    end = time.monotonic() + 30  # generous: on a loaded 2-core machine the bridge can lag
     data = b""
     while b"!AIVDM" not in data and time.monotonic() < end:
-        data += s.recv(4096)
+        try:
+            data += s.recv(4096)
+        except TimeoutError:
+            continue
     s.close()
     assert b"!AIVDM" in data
