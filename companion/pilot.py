@@ -83,10 +83,24 @@ def nearest(own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
     return best_id, best
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class VelocityPlan:
+    """Steps 2.2-2.6 of Algorithm 1 for one vessel: the mode and what the QP needs."""
+
+    mode: Mode
+    nearest_id: str | None
+    nearest_separation_m: float
+    target_vel_ned_mps: np.ndarray       # U (2,) toward the target, capped
+    desired_vel_ned_mps: np.ndarray      # U' (2,) after the rule layer
+    roles: Mapping[str, str]
+    colregs_memory: colregs.ColregsMemory
+    obstacles: Sequence[Obstacle]        # those within sensing range
+    margin_m: float                      # separation the QP keeps in this band
+
+
 def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel_ned_mps: np.ndarray,
-                  obstacles: Sequence[Obstacle], goal_ned_m: np.ndarray, t_s: float):
-    """Steps 2.2-2.6: mode, U, rule-layer bias, and the constraint set for V. Returns a tuple
-    (mode, nearest_id, d, U, U_biased, roles, colregs_memory, in_range, margin_m)."""
+                  obstacles: Sequence[Obstacle], goal_ned_m: np.ndarray, t_s: float) -> VelocityPlan:
+    """Mode (with hysteresis), U, the rule layer's U' and the obstacles in range."""
     g = params.settings.guidance
     pos = eta[:2]
     in_range = [ob for ob in obstacles
@@ -102,7 +116,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
-    return mode, nid, d, U, U_biased, roles, cmem, in_range, margin
+    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin)
 
 
 def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np.ndarray,
@@ -118,24 +132,24 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     g = s.guidance
     c, sn = math.cos(eta[2]), math.sin(eta[2])
     vel = np.array([c * nu[0] - sn * nu[1], sn * nu[0] + c * nu[1]])
-    mode, nid, d, U, U_biased, roles, cmem, in_range, margin = plan_velocity(
-        params, memory, eta, vel, obstacles, goal_ned_m, t_s)
+    plan = plan_velocity(params, memory, eta, vel, obstacles, goal_ned_m, t_s)
 
-    near = d <= g.d_cr_m + g.hysteresis_m
+    near = plan.nearest_separation_m <= g.d_cr_m + g.hysteresis_m
     avoidance = None
     if chosen_vel_override is not None:
         V = np.asarray(chosen_vel_override, dtype=float)
     elif near:
-        avoidance = avoid(U_biased, eta[:2], params.disc_radius_m, in_range, h_s=g.h_s, margin_m=margin,
-                          max_speed_mps=g.max_speed_mps, backend=g.qp_backend)
+        avoidance = avoid(plan.desired_vel_ned_mps, eta[:2], params.disc_radius_m, plan.obstacles, h_s=g.h_s,
+                          margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend)
         V = avoidance.vel_ned_mps
     else:
-        V = U_biased
+        V = plan.desired_vel_ned_mps
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
     eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
     tau, tau_unsat = pd_feedback_linearization(params.model, eta, nu, eta_ref, omega, s.control)
     az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
     alloc = allocate(params.vessel.actuator, params.vessel.allocation, tau, az_prev, backend=g.qp_backend)
-    out = PilotOutput(t_s, mode, nid, d, U_biased, U, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, roles)
-    return out, replace(memory, mode=mode, azimuth_rad=alloc.azimuth_rad, colregs=cmem)
+    out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
+                      plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles)
+    return out, replace(memory, mode=plan.mode, azimuth_rad=alloc.azimuth_rad, colregs=plan.colregs_memory)

@@ -138,7 +138,7 @@ def _centralized_velocities(params, memory, world: WorldState, goals, t: float,
         ship = world.ship(name)
         plan = plan_velocity(params[name], memory[name], ship.eta, ship.vel_ned_mps,
                              see(world, name), goals[name], t)
-        U.append(plan[4])
+        U.append(plan.desired_vel_ned_mps)
         pos.append(ship.eta[:2])
         radii.append(params[name].disc_radius_m)
     traffic = [Obstacle(s.name, s.eta[:2].copy(), s.vel_ned_mps, s.disc_radius_m, s.hull_radius_m)

@@ -50,8 +50,9 @@ WORLD_RECORDING = "world.rrd"
 UDP_OFFSET = 5                 # companion i listens for its MAVProxy on udp P + 10 i + 5
 
 
-def port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def port_free(port: int, kind: int = socket.SOCK_STREAM) -> bool:
+    """True if ``port`` on loopback can be bound (TCP by default, UDP with SOCK_DGRAM)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
@@ -60,12 +61,7 @@ def port_free(port: int) -> bool:
 
 
 def udp_port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
+    return port_free(port, socket.SOCK_DGRAM)
 
 
 def free_base_port(n_vessels: int, tries: int = 200) -> int:
