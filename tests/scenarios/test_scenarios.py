@@ -48,3 +48,18 @@ def test_that_the_paper_read_literally_overlaps_discs_in_case_2():
     naive = replace(SETTINGS, guidance=g, control=c, colregs=replace(SETTINGS.colregs, enabled=False))
     summary = summarize(run(load_scenario("config/scenarios/paper_case2.toml"), naive))
     assert summary["min_separation_m"] < 0.0
+
+
+def _arrivals(name, settings):
+    s = summarize(run(load_scenario(f"config/scenarios/{name}.toml"), settings))
+    return sum(v["arrived"] for v in s["vessels"].values() if v["controlled"]), s
+
+
+@pytest.mark.parametrize("name", ["head_on", pytest.param("circle8", marks=pytest.mark.slow)])
+def test_that_a_symmetric_encounter_deadlocks_without_the_rule_layer_and_resolves_with_it(name):
+    off = replace(SETTINGS, colregs=replace(SETTINGS.colregs, enabled=False))
+    arrived_off, s_off = _arrivals(name, off)
+    arrived_on, s_on = _arrivals(name, SETTINGS)
+    n = len([v for v in s_on["vessels"].values() if v["controlled"]])
+    assert arrived_off == 0 and s_off["min_separation_m"] >= 0.0   # safe, but stuck nose to nose
+    assert arrived_on == n and s_on["min_separation_m"] >= 0.0
