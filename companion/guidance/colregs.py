@@ -297,7 +297,8 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     return roles, ColregsMemory(kept)
 
 
-_PAST_RELATIVE_SPEED_MPS = 0.05  # below this the pair is stalled, not passing: keep the bias
+_PAST_RELATIVE_SPEED_MPS = 0.05  # below this the pair moves as one: stalled, or running alongside
+_RUNNING_SPEED_MPS = 0.1         # own speed above which matched velocities mean running alongside
 
 
 def _past(own_pos: np.ndarray, own_vel_ned_mps: np.ndarray, ob: Obstacle) -> bool:
@@ -305,7 +306,10 @@ def _past(own_pos: np.ndarray, own_vel_ned_mps: np.ndarray, ob: Obstacle) -> boo
     to each other; a stalled pair keeps its bias, which is what breaks a symmetric deadlock."""
     rel = np.asarray(ob.vel_ned_mps, float) - np.asarray(own_vel_ned_mps, float)
     if math.hypot(rel[0], rel[1]) < _PAST_RELATIVE_SPEED_MPS:
-        return False
+        # Matched velocities: stalled nose to nose (keep the bias), or running alongside the
+        # other at its own speed, where the turn only keeps own ahead of it (drop the bias and
+        # let the QP take the velocity closest to the target's: slower, astern of it).
+        return math.hypot(own_vel_ned_mps[0], own_vel_ned_mps[1]) > _RUNNING_SPEED_MPS
     return cpa(own_pos, own_vel_ned_mps, ob.pos_ned_m, ob.vel_ned_mps)[1] <= 0.0
 
 

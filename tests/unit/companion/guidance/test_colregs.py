@@ -305,3 +305,11 @@ def test_that_a_stalled_pair_keeps_its_starboard_bias():
     other = contact("o", (6.0, 0.0), vel(180, 0.0))
     u = manoeuvre(S, vel(0, 0.4), ORIGIN, vel(0, 0.0), NORTH, [other], {"o": "head_on"})
     assert course_change_deg(vel(0), u) >= S.min_alteration_deg - 1e-9
+
+
+def test_that_running_alongside_a_vessel_at_its_own_speed_drops_the_turn():
+    # own pushed ahead of non-yielding traffic at the same velocity: turning away only keeps it there
+    same = vel(265, 0.27)
+    other = contact("t", (-3.0, 5.0), same)
+    u = manoeuvre(S, vel(200, 0.25), ORIGIN, same, math.radians(265), [other], {"t": "stand_on_acting"})
+    np.testing.assert_allclose(u, vel(200, 0.25))
