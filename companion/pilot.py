@@ -103,9 +103,13 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     """Mode (with hysteresis), U, the rule layer's U' and the obstacles in range."""
     g = params.settings.guidance
     pos = eta[:2]
-    in_range = [ob for ob in obstacles
-                if disc_separation_m(pos, params.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m) <= g.sensing_range_m]
-    nid, d = nearest(pos, params.disc_radius_m, in_range)
+    in_range, nid, d = [], None, math.inf
+    for ob in obstacles:  # one pass: range filter and nearest, each separation computed once
+        sep = disc_separation_m(pos, params.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m)
+        if sep <= g.sensing_range_m:
+            in_range.append(ob)
+            if sep < d:
+                nid, d = ob.ident, sep
     dist_target = math.hypot(goal_ned_m[0] - pos[0], goal_ned_m[1] - pos[1])
     mode = select_mode(g, memory.mode, d, dist_target)
     U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
