@@ -125,18 +125,21 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
 
 def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np.ndarray,
                obstacles: Sequence[Obstacle], goal_ned_m: np.ndarray, t_s: float,
-               chosen_vel_override: np.ndarray | None = None) -> tuple[PilotOutput, PilotMemory]:
+               chosen_vel_override: np.ndarray | None = None,
+               plan: VelocityPlan | None = None) -> tuple[PilotOutput, PilotMemory]:
     """One control step for one vessel.
 
     eta (3,) [north_m, east_m, heading_rad], nu (3,) body [u, v, r]; obstacles predicted to t_s;
     goal_ned_m (2,). ``chosen_vel_override`` (2,) replaces the decentralized QP's V (the
-    centralized form solves all vessels at once and passes each its V).
+    centralized form solves all vessels at once and passes each its V, with the ``plan`` it
+    made for that vessel from these same inputs).
     """
     s = params.settings
     g = s.guidance
     c, sn = math.cos(eta[2]), math.sin(eta[2])
     vel = np.array([c * nu[0] - sn * nu[1], sn * nu[0] + c * nu[1]])
-    plan = plan_velocity(params, memory, eta, vel, obstacles, goal_ned_m, t_s)
+    if plan is None:
+        plan = plan_velocity(params, memory, eta, vel, obstacles, goal_ned_m, t_s)
 
     near = plan.nearest_separation_m <= g.d_cr_m + g.hysteresis_m
     avoidance = None

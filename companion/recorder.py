@@ -156,27 +156,27 @@ def _send_separations(rec, t_s, names: Sequence[str], eta: dict[str, np.ndarray]
             _scalars(rec, f"/separations/{pair_key(a, b)}", t_s, d)
 
 
-def _static_world(rec, name: str, disc_m: float, hull_m: float, controlled: bool | None, target) -> None:
+def _static_info(rec, prefix: str, target_path: str, name: str, disc_m: float, hull_m: float,
+                 controlled: bool | None, target) -> None:
+    """Static radii/target info, the target marker and the eta series names under ``prefix``."""
     info: dict[str, Any] = {"disc_radius_m": float(disc_m), "hull_radius_m": float(hull_m)}
     if controlled is not None:
         info["controlled"] = bool(controlled)
     if target is not None:
         info["target_ned_m"] = [float(target[0]), float(target[1])]
-        rec.log(f"/world/{name}/target", rr.Points2D(chart_xy(target[0], target[1])[None], radii=0.5,
-                                                     colors=[color_of(name)]), static=True)
-    rec.log(f"/world/{name}/info", rr.AnyValues(**info), static=True)
-    rec.log(f"/world/{name}/eta", rr.SeriesLines(names=["north_m", "east_m", "heading_rad"]), static=True)
+        rec.log(target_path, rr.Points2D(chart_xy(target[0], target[1])[None], radii=0.5,
+                                         colors=[color_of(name)]), static=True)
+    rec.log(f"{prefix}/info", rr.AnyValues(**info), static=True)
+    rec.log(f"{prefix}/eta", rr.SeriesLines(names=["north_m", "east_m", "heading_rad"]), static=True)
+
+
+def _static_world(rec, name: str, disc_m: float, hull_m: float, controlled: bool | None, target) -> None:
+    _static_info(rec, f"/world/{name}", f"/world/{name}/target", name, disc_m, hull_m, controlled, target)
 
 
 def _static_vessel(rec, name: str, disc_m: float, hull_m: float, n_thrusters: int, target) -> None:
     v = f"/vessels/{name}"
-    info: dict[str, Any] = {"disc_radius_m": float(disc_m), "hull_radius_m": float(hull_m), "controlled": True}
-    if target is not None:
-        info["target_ned_m"] = [float(target[0]), float(target[1])]
-        rec.log(f"{v}/map/target", rr.Points2D(chart_xy(target[0], target[1])[None], radii=0.5,
-                                               colors=[color_of(name)]), static=True)
-    rec.log(f"{v}/info", rr.AnyValues(**info), static=True)
-    rec.log(f"{v}/eta", rr.SeriesLines(names=["north_m", "east_m", "heading_rad"]), static=True)
+    _static_info(rec, v, f"{v}/map/target", name, disc_m, hull_m, True, target)
     rec.log(f"{v}/vel_ned", rr.SeriesLines(names=["north_mps", "east_mps"]), static=True)
     rec.log(f"{v}/tau", rr.SeriesLines(names=["tau_u_n", "tau_v_n", "tau_r_nm"]), static=True)
     rec.log(f"{v}/mode", rr.SeriesLines(names=[f"mode ({', '.join(f'{c} {m}' for m, c in MODE_CODES.items())})"]),

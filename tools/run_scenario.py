@@ -108,12 +108,13 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
         res.t_s.append(t)
         if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
             break
-        overrides = _centralized_velocities(params, memory, world, goals, t, see) if centralized else {}
+        seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
+        plans, overrides = _centralized_velocities(params, memory, world, goals, t, seen) if centralized else ({}, {})
         taus = {}
         for name, p in params.items():
             ship = world.ship(name)
-            out, memory[name] = pilot_step(p, memory[name], ship.eta, ship.nu, see(world, name),
-                                           goals[name], t, overrides.get(name))
+            out, memory[name] = pilot_step(p, memory[name], ship.eta, ship.nu, seen[name], goals[name], t,
+                                           overrides.get(name), plan=plans.get(name))
             res.outputs[name].append(out)
             taus[name] = out.allocation.tau_achieved
             if out.mode == "arrived" and name not in res.arrival_time_s:
@@ -128,16 +129,17 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     return res
 
 
-def _centralized_velocities(params, memory, world: WorldState, goals, t: float,
-                            see=obstacles_for) -> dict[str, np.ndarray]:
-    """Eq. 11 over all controlled vessels at once; traffic constrains each with its own velocity."""
+def _centralized_velocities(params, memory, world: WorldState, goals, t: float, seen):
+    """Eq. 11 over all controlled vessels at once; traffic constrains each with its own velocity.
+
+    Returns (plans, V) per vessel name; the plans go back into pilot_step, not computed twice."""
     names = list(params)
     g = next(iter(params.values())).settings.guidance
-    U, pos, radii = [], [], []
+    U, pos, radii, plans = [], [], [], {}
     for name in names:
         ship = world.ship(name)
-        plan = plan_velocity(params[name], memory[name], ship.eta, ship.vel_ned_mps,
-                             see(world, name), goals[name], t)
+        plan = plans[name] = plan_velocity(params[name], memory[name], ship.eta, ship.vel_ned_mps,
+                                           seen[name], goals[name], t)
         U.append(plan.desired_vel_ned_mps)
         pos.append(ship.eta[:2])
         radii.append(params[name].disc_radius_m)
@@ -147,7 +149,7 @@ def _centralized_velocities(params, memory, world: WorldState, goals, t: float,
                           margin_m=g.margin_emergency_m, max_speed_mps=g.max_speed_mps,
                           pair_range_m=g.d_cr_m + g.hysteresis_m, backend=g.qp_backend)
     V = r.vel_ned_mps.reshape(-1, 2)
-    return {name: V[i] for i, name in enumerate(names)}
+    return plans, {name: V[i] for i, name in enumerate(names)}
 
 
 def summarize(res: RunResult) -> dict:

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.geodesy import DEFAULT_HOME, geodetic_to_ned  # noqa: E402
@@ -27,26 +26,14 @@ MODEL = VesselModel.from_config(VESSEL)
 DT = 0.02
 
 
-def _read(path: Path) -> list:
-    conn = mavutil.mavlink_connection(str(path))
-    out = []
-    while (m := conn.recv_msg()) is not None:
-        out.append(m)
-    return out
+@pytest.fixture(scope="module")
+def guided_capture(capture) -> list:
+    return capture(GUIDED_TLOG.name)
 
 
 @pytest.fixture(scope="module")
-def guided_capture() -> list:
-    if not GUIDED_TLOG.exists():
-        pytest.skip("fixture captures not available")
-    return _read(GUIDED_TLOG)
-
-
-@pytest.fixture(scope="module")
-def manual_capture() -> list:
-    if not MANUAL_TLOG.exists():
-        pytest.skip("fixture captures not available")
-    return _read(MANUAL_TLOG)
+def manual_capture(capture) -> list:
+    return capture(MANUAL_TLOG.name)
 
 
 def params(**kw) -> ap.AutopilotParams:

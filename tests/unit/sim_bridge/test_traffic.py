@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.geodesy import DEFAULT_HOME, geodetic_to_ned  # noqa: E402
@@ -111,14 +110,8 @@ def test_position_noise_has_the_asked_standard_deviation_and_no_bias():
     assert np.abs(err.mean(axis=0)).max() < 4 * 3.0 / math.sqrt(1000)
 
 
-def test_ais_vessel_messages_have_the_captures_units_and_validity_flags():
-    if not CAPTURE.exists():
-        pytest.skip("fixture capture not available")
-    conn = mavutil.mavlink_connection(str(CAPTURE))
-    cap = []
-    while (m := conn.recv_msg()) is not None:
-        if m.get_type() == "AIS_VESSEL":
-            cap.append(m)
+def test_ais_vessel_messages_have_the_captures_units_and_validity_flags(capture):
+    cap = [m for m in capture(CAPTURE.name) if m.get_type() == "AIS_VESSEL"]
     assert cap
     for m in cap:
         n, e = geodetic_to_ned(m.lat * 1e-7, m.lon * 1e-7)

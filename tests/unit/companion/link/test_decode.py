@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import companion.link  # noqa: F401
-from pymavlink import mavutil
 
 from companion import geodesy
 from companion.link import decode
@@ -21,20 +20,11 @@ FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 GUIDED_TLOG = FIXTURES / "motorboat_guided_ais.tlog"
 SETTINGS = LinkSettings()
 
-pytestmark = pytest.mark.skipif(not GUIDED_TLOG.exists(), reason="ArduRover fixtures not present")
-
-
-def read_tlog(path: Path) -> list:
-    conn = mavutil.mavlink_connection(str(path))
-    out = []
-    while (msg := conn.recv_match()) is not None:
-        out.append(msg)
-    return out
 
 
 @pytest.fixture(scope="module")
-def guided() -> list:
-    return read_tlog(GUIDED_TLOG)
+def guided(capture) -> list:
+    return capture(GUIDED_TLOG.name)
 
 
 def flat_earth_ned(lat0: float, lon0: float, lat: float, lon: float) -> tuple[float, float]:

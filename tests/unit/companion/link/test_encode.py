@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import companion.link  # noqa: F401
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import all as mavlink
 
 from companion.link import encode
@@ -21,13 +20,8 @@ FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 GCS_SENT = 3  # tlog link bits of frames the ground station sent
 
 
-def sent(path: Path, msg_type: str) -> list:
-    conn = mavutil.mavlink_connection(str(path))
-    out = []
-    while (m := conn.recv_match()) is not None:
-        if m.get_type() == msg_type and m._link == GCS_SENT:
-            out.append(m)
-    return out
+def sent(messages: list, msg_type: str) -> list:
+    return [m for m in messages if m.get_type() == msg_type and m._link == GCS_SENT]
 
 
 def payload(buf: bytes) -> bytes:
@@ -42,8 +36,8 @@ needs_fixtures = pytest.mark.skipif(not FIXTURES.exists(), reason="ArduRover fix
 
 
 @needs_fixtures
-def test_that_a_velocity_target_is_byte_identical_to_the_one_arduRover_obeyed():
-    ref = sent(FIXTURES / "motorboat_guided_ais.tlog", "SET_POSITION_TARGET_LOCAL_NED")[0]
+def test_that_a_velocity_target_is_byte_identical_to_the_one_arduRover_obeyed(capture):
+    ref = sent(capture("motorboat_guided_ais.tlog"), "SET_POSITION_TARGET_LOCAL_NED")[0]
     assert (ref.type_mask, ref.coordinate_frame, ref.vx) == (3527, 1, 1.5)  # README
     mav = gcs_mav()
     msg = encode.velocity_target(mav, 1, 1, 0, np.array([1.5, 0.0]))
@@ -51,8 +45,8 @@ def test_that_a_velocity_target_is_byte_identical_to_the_one_arduRover_obeyed():
 
 
 @needs_fixtures
-def test_that_an_rc_override_is_byte_identical_to_the_one_arduRover_obeyed():
-    ref = sent(FIXTURES / "motorboat_manual_rc_override.tlog", "RC_CHANNELS_OVERRIDE")[0]
+def test_that_an_rc_override_is_byte_identical_to_the_one_arduRover_obeyed(capture):
+    ref = sent(capture("motorboat_manual_rc_override.tlog"), "RC_CHANNELS_OVERRIDE")[0]
     chans = [encode.RC_IGNORE] * 18
     chans[0], chans[2] = 1600, 1800  # README: ch1 1600, ch3 1800, the rest 65535
     mav = gcs_mav()
@@ -61,8 +55,8 @@ def test_that_an_rc_override_is_byte_identical_to_the_one_arduRover_obeyed():
 
 
 @needs_fixtures
-def test_that_set_mode_guided_matches_the_capture():
-    refs = [m for m in sent(FIXTURES / "motorboat_guided_ais.tlog", "COMMAND_LONG") if m.command == 176]
+def test_that_set_mode_guided_matches_the_capture(capture):
+    refs = [m for m in sent(capture("motorboat_guided_ais.tlog"), "COMMAND_LONG") if m.command == 176]
     assert refs and refs[0].param2 == 15
     mav = gcs_mav()
     msg = encode.set_mode(mav, 1, encode.ROVER_MODES["GUIDED"])
@@ -70,8 +64,8 @@ def test_that_set_mode_guided_matches_the_capture():
 
 
 @needs_fixtures
-def test_that_message_intervals_match_the_captured_requests():
-    refs = [m for m in sent(FIXTURES / "motorboat_guided_ais.tlog", "COMMAND_LONG") if m.command == 511]
+def test_that_message_intervals_match_the_captured_requests(capture):
+    refs = [m for m in sent(capture("motorboat_guided_ais.tlog"), "COMMAND_LONG") if m.command == 511]
     gpi = next(m for m in refs if m.param1 == 33)  # GLOBAL_POSITION_INT at 10 Hz
     mav = gcs_mav()
     msg = encode.message_interval(mav, 1, 33, 10.0)
