@@ -57,7 +57,8 @@ from tools.encounters import JUDGED_ROLES, aggregate
 RUN_FIELDS = ("run_id", "method", "scenario", "source", "passed", "error", "min_separation_m", "min_hull_gap_m",
               "collisions", "arrived", "controlled", "judged", "compliant", "qp_fallbacks", "time_colregs_s",
               "time_emergency_s", "sim_time_s", "wall_s", "cpu_s", "worker",
-              # issue 10 (tools.encounters.colav_summary): escapability label, route metrics, Rule 8
+              # issue 10 (tools.encounters.colav_summary): the run's escapability label (per vessel:
+              # tools.escapability.run_label), the first controlled vessel's route metrics, Rule 8
               "escapability", "path_ratio", "delay_s", "max_course_change_deg", "rule8_judged", "rule8_ok",
               "no_safe_velocity_msgs")
 ENCOUNTER_FIELDS = ("run_id", "vessel", "contact", "contact_controlled", "first_role", "cpa_separation_m",
@@ -138,7 +139,8 @@ def _cell(x):
 
 
 def _colav_row(summary: Mapping) -> dict:
-    """The issue-10 columns of a run row: escapability, and the first controlled vessel's route metrics."""
+    """The issue-10 columns of a run row: the run's escapability (decided by the vessels of its overlaps,
+    tools.escapability.run_label), and the first controlled vessel's route metrics."""
     colav = summary.get("colav") or {}
     route = next(iter((colav.get("routes") or {}).values()), {})
     r8 = colav.get("rule_8") or {"judged": 0, "compliant": 0}

@@ -214,13 +214,19 @@ def rule_8_entry(encounters: Sequence[Mapping]) -> dict:
 
 def colav_summary(res, encounters: Sequence[Mapping]) -> dict:
     """The summary's issue-10 keys: ``colav`` (route metrics per vessel, Rule 8 aggregate, the pilots'
-    no-safe-velocity messages) and ``escapability`` (tools.escapability's label of the scenario for
-    its first controlled vessel)."""
-    from tools.escapability import scenario_verdict
+    no-safe-velocity messages) and ``escapability``: tools.escapability's label of every controlled
+    vessel (``vessels``) and the run's label (``label``, ``vessel``: whose label decided it, with its
+    ``inner_best_m`` / ``outer_best_m``; tools.escapability.run_label)."""
+    from tools.escapability import run_label, scenario_verdicts
     messages = [{"t_s": float(o.t_s), "vessel": name, "text": m}
                 for name, outs in res.outputs.items() for o in outs for m in getattr(o, "messages", ())]
-    v = scenario_verdict(res.scenario, res.settings)
+    verdicts = scenario_verdicts(res.scenario, res.settings)
+    seps = {pair: float(s.min()) for pair, s in res.separations().items()}
+    label, who = run_label(verdicts, seps)
+    v = verdicts[who]
     return {
         "colav": {"routes": route_metrics(res), "rule_8": rule_8_entry(encounters), "messages": messages},
-        "escapability": {"label": v.label, "inner_best_m": v.inner_best_m, "outer_best_m": v.outer_best_m},
+        "escapability": {"label": label, "vessel": who, "inner_best_m": v.inner_best_m, "outer_best_m": v.outer_best_m,
+                         "vessels": {n: {"label": x.label, "inner_best_m": x.inner_best_m,
+                                         "outer_best_m": x.outer_best_m} for n, x in verdicts.items()}},
     }

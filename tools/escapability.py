@@ -21,7 +21,13 @@ outer manoeuvre escapes: physics), ``marginal`` (between; reported apart with th
 Controlled targets (cooperating vessels) are held at their initial velocity too, so for them the
 label is about the worst case where they do not act.
 
-    python -m tools.escapability config/scenarios/encounters_fast      # label every file
+Every controlled vessel gets its own label (:func:`scenario_verdicts`: own against all the others).
+A run's label (:func:`run_label`) says whose failure an overlap is: with a disc overlap, "escapable"
+if a controlled vessel of an overlapping pair was labelled escapable (it could have kept clear
+whatever the other did), else the better of the overlapping vessels' labels; without one, the best
+label over the controlled vessels (an overlap would have been ours).
+
+    python -m tools.escapability config/scenarios/encounters_fast      # label every controlled vessel
 """
 
 from __future__ import annotations
@@ -128,6 +134,8 @@ def scenario_verdict(scenario, settings, own_name: str | None = None) -> Verdict
     """The label of one scenario for controlled vessel ``own_name`` (default: the first controlled)."""
     from companion.vessel import load_vessel
     own = next(v for v in scenario.vessel if v.name == (own_name or scenario.controlled[0].name))
+    if not own.controlled:
+        raise ValueError(f"{scenario.name}: {own.name} is traffic, only a controlled vessel has a label")
     inner, outer = envelopes(settings, load_vessel(own.model))
     targets = [(v.pos_ned_m, v.vel_ned_mps, v.disc_radius_m) for v in scenario.vessel if v.name != own.name]
     horizon = horizon_of(scenario, own.name)
@@ -135,6 +143,23 @@ def scenario_verdict(scenario, settings, own_name: str | None = None) -> Verdict
     ib = best_separation_m(*args, inner, horizon)
     ob = ib if ib >= 0.0 else best_separation_m(*args, outer, horizon)
     return Verdict(label(ib, ob), ib, ob)
+
+
+def scenario_verdicts(scenario, settings) -> dict[str, Verdict]:
+    """{controlled vessel name: its Verdict} (each against every other vessel held at its initial velocity)."""
+    return {v.name: scenario_verdict(scenario, settings, v.name) for v in scenario.controlled}
+
+
+LABEL_ORDER = ("escapable", "marginal", "unescapable")   # best first
+
+
+def run_label(verdicts: dict[str, Verdict], min_separation_m: dict[tuple[str, str], float]) -> tuple[str, str]:
+    """(label, deciding vessel) of a run (module docstring) from the per-vessel ``verdicts`` and each
+    pair's least disc separation (m) over the run; pairs without a controlled vessel are ignored."""
+    overlapping = {n for pair, sep in min_separation_m.items() if sep < 0.0 for n in pair if n in verdicts}
+    pool = overlapping or set(verdicts)
+    best = min(sorted(pool), key=lambda n: LABEL_ORDER.index(verdicts[n].label))
+    return verdicts[best].label, best
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -154,9 +179,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     counts: dict[str, int] = {}
     for p, sc in zip(paths, scenarios):
-        v = scenario_verdict(sc, settings)
-        counts[v.label] = counts.get(v.label, 0) + 1
-        print(f"{p.stem:40s} {v.label:12s} inner {v.inner_best_m:+7.2f} m  outer {v.outer_best_m:+7.2f} m")
+        for name, v in scenario_verdicts(sc, settings).items():
+            counts[v.label] = counts.get(v.label, 0) + 1
+            print(f"{p.stem:32s} {name:8s} {v.label:12s} inner {v.inner_best_m:+7.2f} m  outer {v.outer_best_m:+7.2f} m")
     print(", ".join(f"{k} {n}" for k, n in sorted(counts.items())))
     return 0
 

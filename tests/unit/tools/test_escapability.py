@@ -6,15 +6,16 @@ from companion import config
 from companion.scenario import Scenario
 from companion.settings import load_settings
 from companion.vessel import load_vessel
-from tools.escapability import Envelope, best_separation_m, envelopes, manoeuvre_tracks, scenario_verdict
+from tools.escapability import (Envelope, Verdict, best_separation_m, envelopes, manoeuvre_tracks, run_label,
+                                scenario_verdict, scenario_verdicts)
 
 SETTINGS = load_settings()
 INNER, OUTER = envelopes(SETTINGS, load_vessel("cybership2"))
 
 
-def scenario(*targets, own_speed=0.4, duration=120.0):
-    vessels = [{"name": "own", "position_m": [0.0, 0.0], "heading_deg": 0.0, "speed_mps": own_speed,
-                "target_m": [60.0, 0.0], "disc_radius_m": 3.5, "hull_radius_m": 2.0}]
+def scenario(*targets, own_speed=0.4, duration=120.0, first=()):
+    vessels = [*first, {"name": "own", "position_m": [0.0, 0.0], "heading_deg": 0.0, "speed_mps": own_speed,
+                        "target_m": [60.0, 0.0], "disc_radius_m": 3.5, "hull_radius_m": 2.0}]
     for i, (pos, heading, speed) in enumerate(targets):
         vessels.append({"name": f"ts{i}", "controlled": False, "position_m": list(pos), "heading_deg": heading,
                         "speed_mps": speed, "disc_radius_m": 3.5, "hull_radius_m": 2.0})
@@ -68,3 +69,43 @@ def test_that_the_inner_envelope_is_within_what_the_real_hull_does(goal, axis, s
         k_real, k_env = int(round(t_s / 0.1)), int(round(t_s / (t[1] - t[0])))
         inner_best = (sign * tracks[:, k_env, axis]).max()
         assert sign * real[k_real, axis] >= inner_best, (t_s, real[k_real, :2], inner_best)
+
+
+FAR_COOPERATOR = {"name": "coop", "position_m": [0.0, 200.0], "heading_deg": 90.0, "speed_mps": 0.3,
+                  "target_m": [0.0, 260.0], "disc_radius_m": 3.5, "hull_radius_m": 2.0}
+
+
+def test_that_every_controlled_vessel_gets_its_own_label():
+    # the cooperator 200 m abeam, opening: nothing comes near it (escapable, by the static-contact argument);
+    # own has the 9 m / 1.5 m/s rammer astern of the unescapable test above; traffic gets no label
+    sc = scenario(((-9.0, 0.0), 0.0, 1.5), first=(FAR_COOPERATOR,))
+    verdicts = scenario_verdicts(sc, SETTINGS)
+    assert {n: v.label for n, v in verdicts.items()} == {"coop": "escapable", "own": "unescapable"}
+    assert scenario_verdict(sc, SETTINGS).label == "escapable"          # the first controlled: coop
+    with pytest.raises(ValueError, match="traffic"):
+        scenario_verdict(sc, SETTINGS, "ts0")
+
+
+def test_that_a_run_is_labelled_by_the_vessels_of_its_overlaps():
+    v = {"a": Verdict("escapable", 5.0, 5.0), "b": Verdict("unescapable", -2.0, -1.0),
+         "c": Verdict("marginal", -1.0, 1.0)}
+    # overlap a-b: a could have kept clear whatever b did -> ours
+    assert run_label(v, {("a", "b"): -0.5, ("a", "c"): 3.0, ("b", "c"): 2.0}) == ("escapable", "a")
+    # overlap of b with traffic only: physics, although a and c were escapable / marginal
+    assert run_label(v, {("a", "b"): 1.0, ("b", "t"): -0.5, ("a", "t"): 4.0}) == ("unescapable", "b")
+    assert run_label(v, {("c", "t"): -0.5, ("b", "t"): -0.1}) == ("marginal", "c")
+    # no overlap: the best label over the controlled vessels (an overlap would have been ours)
+    assert run_label(v, {("a", "b"): 1.0}) == ("escapable", "a")
+    assert run_label({"b": v["b"]}, {("b", "t"): 2.0}) == ("unescapable", "b")
+
+
+def test_that_the_summary_splits_an_overlap_by_the_overlapping_vessel():
+    # own at rest, rammed at 2.5 m/s from 32 m ahead (the campaign test's reach bound: <= 5 m of the 7 m disc
+    # sum in 10 s), the escapable cooperator listed first: the overlap is own's, so the run is unescapable
+    from tools.run_scenario import run, summarize
+    sc = scenario(((32.0, 0.0), 180.0, 2.5), own_speed=0.0, duration=30.0, first=(FAR_COOPERATOR,))
+    summary = summarize(run(sc, SETTINGS))
+    assert summary["min_separation_m"] < 0.0
+    esc = summary["escapability"]
+    assert {n: e["label"] for n, e in esc["vessels"].items()} == {"coop": "escapable", "own": "unescapable"}
+    assert (esc["label"], esc["vessel"]) == ("unescapable", "own")
