@@ -9,6 +9,14 @@ samples (/world, /separations, autopilot texts and truth arrivals as /world/even
 companion.recorder.LiveRecorder. The run ends at ``--duration`` (simulated) or on
 SIGINT/SIGTERM, with the truth file flushed and exit code 0.
 
+``--hold-until-commanded``: the ships stay at their initial states (positions and speeds, traffic
+included, no AIS sent) until every controlled vessel is armed and commanded (GUIDED with a target,
+or MANUAL with RC overrides); the clock runs meanwhile, so the autopilots boot and the companions
+connect. A scenario's t = 0 assumes its vessels under control already: an encounter staged for the
+first minute is otherwise met by a hull still drifting while its companion starts (seconds of wall
+time on a loaded machine, tens of simulated seconds at a high ``--speedup``). The release time is
+printed and written to the truth file as a ``{"released_t_s": T}`` line.
+
 ``--ardupilot-json`` hands the whole command line to :func:`sim_bridge.json_backend.main_json`;
 ``--traffic-only`` to :func:`sim_bridge.traffic_only.main_traffic_only` (the traffic alone, as NMEA
 AIS, for an autopilot with its own physics such as SITL's ``--model motorboat``).
@@ -62,6 +70,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--arrival-radius-m", type=float, default=0.5,
                    help="a recorded arrival event when a controlled vessel is this close to its target")
     p.add_argument("--ekf-ready-s", type=float, default=3.0, help="simulated time until the EKF uses GPS")
+    p.add_argument("--hold-until-commanded", action="store_true",
+                   help="hold every ship at its initial state until every controlled vessel is armed and commanded")
     a = p.parse_args(argv)
     if a.speedup <= 0 or not 0.0 <= a.ais_dropout <= 1.0 or a.ais_interval_s <= 0 or a.ais_noise_m < 0:
         p.error("--speedup and --ais-interval-s must be > 0, --ais-noise-m >= 0, --ais-dropout in [0, 1]")
@@ -117,6 +127,7 @@ class Bridge:
         self._arrived: set[str] = set()
         self.stop = False
         self.steps = 0
+        self.released_t_s: float | None = None if args.hold_until_commanded else 0.0
 
     def _client_change(self, ep: Endpoint):
         def cb(c, added: bool) -> None:
@@ -175,8 +186,16 @@ class Bridge:
             ep.state, out = ap.step(ep.params, ep.state, s.eta, s.nu, t, PHYSICS_DT_S)
             taus[ep.name] = out.tau_body
             outputs.append(out)
-        self.world = step_world(self.models, self.world, taus, PHYSICS_DT_S)
-        self.world, self.aground = ground_ships(self.world, self.zones, self.aground)   # a hull on land stops
+        if self.released_t_s is None and all(ap.commanded(ep.state) for ep in self.endpoints):
+            self.released_t_s = t
+            print(f"sim_bridge: every vessel armed and commanded at t = {t:.2f} s: the ships move", flush=True)
+            if self.truth is not None:
+                self.truth.write(json.dumps({"released_t_s": round(t, 6)}) + "\n")
+        if self.released_t_s is None:   # --hold-until-commanded: the clock runs, the ships wait
+            self.world = WorldState(t + PHYSICS_DT_S, self.world.ships)
+        else:
+            self.world = step_world(self.models, self.world, taus, PHYSICS_DT_S)
+            self.world, self.aground = ground_ships(self.world, self.zones, self.aground)   # a hull on land stops
         self.steps += 1
         if (self.truth is not None or self.recorder is not None) and self.steps % TRUTH_EVERY == 0:
             self.write_truth()
@@ -196,11 +215,13 @@ class Bridge:
         if peers_due:
             self._next_peer_t = max(self._next_peer_t + PEER_INTERVAL_S, t)
             gpis = [(ep.sysid, global_position_int_msg(v, ep.params.home.alt_m)) for ep, v in zip(self.endpoints, views)]
-        self.schedule, reports = due_reports(self.ais_settings, self.schedule, w, self.mmsis, self.home)
+        reports = []
+        if self.released_t_s is not None:   # held ships send no AIS (a moving report of a ship standing still)
+            self.schedule, reports = due_reports(self.ais_settings, self.schedule, w, self.mmsis, self.home)
         for i, ep in enumerate(self.endpoints):
             peers = [g for j, g in enumerate(gpis) if j != i] if peers_due else []
             ep.tick(views[i], peers, reports, outputs[i].texts, outputs[i].mode_changed)
-        if self.mmsis and t + 1e-9 >= self._nmea_next_t:
+        if self.mmsis and self.released_t_s is not None and t + 1e-9 >= self._nmea_next_t:
             static = self._nmea_count % 15 == 0
             self.nmea.broadcast(ais_nmea.world_reports(w, self.mmsis, self.nmea_home, static=static))
             self.nmea.set_snapshot(ais_nmea.world_reports(w, self.mmsis, self.nmea_home, static=True))

@@ -333,6 +333,13 @@ def rc_override(params: AutopilotParams, st: AutopilotState, sender_sysid: int, 
 
 # ---------------------------------------------------------------- the control step
 
+def commanded(st: AutopilotState) -> bool:
+    """Armed and driven by a companion: GUIDED with a target, or MANUAL with an RC override
+    (sim_bridge --hold-until-commanded releases the world once every vessel is)."""
+    return st.armed and ((st.mode == Mode.GUIDED and st.guided is not None)
+                         or (st.mode == Mode.MANUAL and any(st.rc_override_us)))
+
+
 def step(params: AutopilotParams, st: AutopilotState, eta: np.ndarray, nu: np.ndarray, t_s: float,
          dt_s: float) -> tuple[AutopilotState, StepOutput]:
     """One autopilot cycle at sim time ``t_s``: timeouts, mode logic and the force on the hull.

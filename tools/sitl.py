@@ -1,7 +1,7 @@
 """Software in the loop over real sockets: sim_bridge plus one companion process per controlled vessel.
 
     python -m tools.sitl config/scenarios/paper_case1.toml --out runs/sitl1 [--speedup K]
-        [--output guided|actuators] [--via-mavproxy] [--no-record] [--viewer ADDR]
+        [--output guided|actuators] [--via-mavproxy] [--no-record] [--viewer ADDR] [--hold]
 
 Every process is its own OS process (and process group) talking MAVLink over loopback TCP on free
 ports. The run ends when every controlled vessel has come within the arrival radius of its target
@@ -50,6 +50,7 @@ STOP_GRACE_S = 5.0             # wall: SIGTERM, then SIGKILL
 DEMO_SPEEDUP = 8.0
 WORLD_RECORDING = "world.rrd"
 UDP_OFFSET = 5                 # companion i listens for its MAVProxy on udp P + 10 i + 5
+HOLD_ALLOWANCE_WALL_S = 30.0   # hold=True: companions' start-up allowed for (wall), added to the duration
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -181,6 +182,7 @@ class TruthReader:
     def __init__(self, path: Path):
         self.path = path
         self.header: dict | None = None
+        self.released_t_s: float | None = None   # sim_bridge --hold-until-commanded: when the ships moved
         self.rows: list[dict] = []
         self._pos = 0
         self._partial = ""
@@ -199,7 +201,9 @@ class TruthReader:
             if not line.strip():
                 continue
             obj = json.loads(line)
-            if self.header is None and "t_s" not in obj:
+            if "released_t_s" in obj:
+                self.released_t_s = float(obj["released_t_s"])
+            elif self.header is None and "t_s" not in obj:
                 self.header = obj
             else:
                 new.append(obj)
@@ -285,8 +289,15 @@ def _hazards_file(scenario, out_dir: Path, home=None) -> Path | None:
 
 def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, output: str = "guided",
              config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
-             record: bool = True, via_mavproxy: bool = False, viewer: str | None = None) -> dict:
+             record: bool = True, via_mavproxy: bool = False, viewer: str | None = None,
+             hold: bool = False) -> dict:
     """Run the scenario over sockets; write and return summary.json's object.
+
+    ``hold``: sim_bridge holds every ship at its initial state until every companion has armed its
+    vessel and commands it (``--hold-until-commanded``), so the scenario's t = 0 is met under control
+    whatever the companions' start-up takes; the simulated duration grows by HOLD_ALLOWANCE_WALL_S of
+    wall time and summary ``sitl.released_t_s`` says when the ships moved (times in the summary,
+    arrivals and delays included, count from the simulator's start, hold included).
 
     ``record``: every process writes a rerun recording into ``out_dir`` under one recording id;
     ``viewer``: each also streams it to the rerun viewer at that address (companion.recorder.viewer_url).
@@ -301,7 +312,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
     out_dir.mkdir(parents=True, exist_ok=True)
     truth = out_dir / "truth.jsonl"
     truth.unlink(missing_ok=True)
-    duration = duration_s or scenario.duration_s
+    duration = (duration_s or scenario.duration_s) + (HOLD_ALLOWANCE_WALL_S * speedup if hold else 0.0)
     script = mavproxy_script() if via_mavproxy else None
     if via_mavproxy and script is None:
         raise RuntimeError("--via-mavproxy: mavproxy.py is neither beside the interpreter nor on PATH")
@@ -320,7 +331,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
     routers: dict[str, subprocess.Popen] = {}
     router_cpu: dict[str, float | None] = {}
     try:
-        sim_extra = ["--duration", f"{duration:g}"]
+        sim_extra = ["--duration", f"{duration:g}"] + (["--hold-until-commanded"] if hold else [])
         if record:
             sim_extra += ["--viewer", viewer] if viewer else []
             sim_extra += ["--record", str(recordings[None]), "--recording-id", recording_id,
@@ -382,6 +393,8 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
     summary["sitl"]["recording_id"] = recording_id
     summary["sitl"]["recordings"] = [p.name for p in recordings.values() if p.exists()] if record else []
     summary["sitl"]["via_mavproxy"] = via_mavproxy
+    if hold:
+        summary["sitl"]["released_t_s"] = reader.released_t_s
     if via_mavproxy:
         summary["sitl"]["mavproxy"] = {name: {"cpu_s": router_cpu.get(name), "script": str(script)}
                                        for name in routers}
@@ -650,6 +663,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     ap.add_argument("--via-mavproxy", action="store_true", help="route each companion's link through MAVProxy")
     ap.add_argument("--no-record", action="store_true", help="write no rerun recordings")
+    ap.add_argument("--hold", action="store_true",
+                    help="ships wait at their initial states until every companion commands its vessel")
     ap.add_argument("--ardupilot", nargs="?", const="", metavar="BIN",
                     help="real ArduRover SITL firmware as every vessel's autopilot (BIN, else $ARDUROVER, else "
                          "../shared/ardupilot/bin/ardurover)")
@@ -694,7 +709,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         summary = run_sitl(args.scenario, args.out, speedup=args.speedup, output=args.output, config=args.config,
                            duration_s=args.duration, record=not args.no_record, via_mavproxy=args.via_mavproxy,
-                           viewer=args.viewer)
+                           viewer=args.viewer, hold=args.hold)
     except KeyboardInterrupt:
         print("interrupted: all processes stopped", file=sys.stderr)
         return 1
