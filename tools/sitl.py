@@ -458,10 +458,12 @@ def free_legs(res: RunResult, name: str, target_m, modes: Sequence[tuple[float, 
 
 def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: float = 10.0, output: str = "guided",
                   config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
-                  first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True) -> dict:
+                  first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True,
+                  record: bool = False) -> dict:
     """Real ArduRover SITL for every controlled vessel (``-I first_instance + i``), sim_bridge as the JSON
     physics of all of them in one world, traffic as NMEA AIS into each SERIAL5, one companion per vessel
     on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0.
+    ``record``: each companion writes ``<vessel>.rrd`` (what it perceived, on its autopilot's clock).
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -527,6 +529,8 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
                        "--stats", str(stats_paths[v.name]), "--disc-radius-m", f"{v.disc_radius_m:g}",
                        "--hull-radius-m", f"{v.hull_radius_m:g}", "--config", str(config),
                        "--duration", f"{wall_limit + 10:g}"]
+                if record:
+                    cmd += ["--record", str(out_dir / f"{v.name}.rrd")]
                 comps.append(spawn(cmd, out_dir / f"{v.name}.log"))
                 procs.append(comps[-1])
         for g in gcs:

@@ -14,6 +14,13 @@ hull centre, which lies ((bow - stern) / 2 ahead, (starboard - port) / 2 to star
 antenna; the centre is used when the heading is valid (else the antenna, with r = the largest of
 the four distances, which still covers the hull along either axis). The disc is R = r + delta,
 delta = ``[link] ais_safety_margin_m``. No dimensions: r = ``ais_default_hull_radius_m``.
+
+AIS_VESSEL positions from ArduPilot's AP_AIS: it turns the NMEA's 1/10000 minute into degE7 with a
+factor that ArduPilot's build (``-fsingle-precision-constant``) computes in single precision,
+16.666666031 instead of 16.666666667, and truncates: every position is pulled towards 0 deg lat/lon
+by 3.8e-8 of itself (at 35 S 149 E: 0.16 m north, 0.52 m west). :func:`undo_ap_ais_scale` recovers
+the NMEA value exactly when both numbers are what that product gives (all 187 AIS_VESSEL of the
+real capture ``motorboat_guided_ais.tlog`` are); others are taken as they are.
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ AIS_FLAGS_HIGH_VELOCITY = _mavlink.AIS_FLAGS_HIGH_VELOCITY
 AIS_FLAGS_VALID_DIMENSIONS = _mavlink.AIS_FLAGS_VALID_DIMENSIONS
 AIS_HEADING_UNKNOWN_CDEG = 36000            # heading/COG >= 36000 means not available
 GPI_HDG_UNKNOWN = 65535
+AP_AIS_E7_PER_NMEA = float(np.float32(1.0) / np.float32(600000.0) * np.float32(1e7))  # AP_AIS's degE7 per 1/10000 min
+NMEA_PER_DEG = 600000.0                                                            # 1/10000 min per degree
 
 
 class Rejected(ValueError):
@@ -196,11 +205,23 @@ def ais_hull(bow_m: float, stern_m: float, port_m: float, starboard_m: float,
     return np.array([(bow_m - stern_m) / 2.0, (starboard_m - port_m) / 2.0]), float(r)
 
 
+def undo_ap_ais_scale(lat_e7: int, lon_e7: int) -> tuple[float, float] | None:
+    """(lat_deg, lon_deg) of the NMEA position AP_AIS turned into these degE7 (see the module docstring),
+    or None if they are not both trunc(n * AP_AIS_E7_PER_NMEA) for an integer n (not from AP_AIS's
+    conversion: a value from any other source matches by chance with odds of about 1 in 280)."""
+    raw = [round(v / AP_AIS_E7_PER_NMEA) for v in (lat_e7, lon_e7)]
+    if all(math.trunc(n * AP_AIS_E7_PER_NMEA) == v for n, v in zip(raw, (lat_e7, lon_e7))):
+        return raw[0] / NMEA_PER_DEG, raw[1] / NMEA_PER_DEG
+    return None
+
+
 def decode_ais_vessel(msg, settings: LinkSettings) -> AisContact:
     mmsi = int(msg.MMSI)
     if mmsi <= 0:  # uint32 on the wire; simulators send 10-digit ones, which are still vessels
         raise Rejected("MMSI", mmsi)
     lat, lon = _latlon_e7(msg.lat, msg.lon)
+    if settings.ais_undo_ap_ais_scale:
+        lat, lon = undo_ap_ais_scale(int(msg.lat), int(msg.lon)) or (lat, lon)
     flags = int(msg.flags)
     heading = None if msg.heading >= AIS_HEADING_UNKNOWN_CDEG else math.radians(msg.heading * 0.01)
     vel = cov = None

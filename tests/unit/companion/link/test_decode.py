@@ -19,6 +19,7 @@ from companion.link.settings import LinkSettings
 FIXTURES = Path(os.environ["ARDUROVER_FIXTURES"])
 GUIDED_TLOG = FIXTURES / "motorboat_guided_ais.tlog"
 SETTINGS = LinkSettings()
+AP_AIS_SHORTFALL = 16.66666603088379 / (1e7 / 600000.0)   # float32(1/600000 * 1e7) over the exact factor
 
 
 
@@ -94,7 +95,9 @@ def test_that_ais_contacts_decode_with_the_readme_identities_ranges_and_speeds(g
     assert len({c.mmsi for c in contacts}) == 7
     for m, c in zip(msgs, contacts):
         n, e = to_ned(c.lat_deg, c.lon_deg)
-        n_ref, e_ref = flat_earth_ned(home.lat_deg, home.lon_deg, m.lat * 1e-7, m.lon * 1e-7)
+        # AP_AIS's degE7 are 3.8e-8 short of the NMEA value (module docstring): restored
+        n_ref, e_ref = flat_earth_ned(home.lat_deg, home.lon_deg, m.lat * 1e-7 / AP_AIS_SHORTFALL,
+                                      m.lon * 1e-7 / AP_AIS_SHORTFALL)
         assert (n, e) == pytest.approx((n_ref, e_ref), abs=0.05)
         dist = math.hypot(n_ref, e_ref)
         assert 100.0 < dist < 320.0                                 # README: 120-300 m from home
@@ -128,6 +131,53 @@ def test_that_an_ais_report_sits_at_the_hull_centre_and_is_back_dated_by_tslc():
     np.testing.assert_allclose(rep.vel_ned_mps, [0.0, 5.0], atol=1e-12)
     assert rep.t_s == 37.0 and rep.ident == "mmsi:235012345"
     assert rep.hull_radius_m == 20.0 and rep.disc_radius_m == 21.5
+
+
+def ap_ais_e7(deg: float) -> tuple[int, int]:
+    """(NMEA 1/10000 min, AP_AIS's degE7) of a position in degrees, as libraries/AP_AIS/AP_AIS.cpp computes
+    it: ``const double scale_factor = (1.0 / 600000.0) * 1e7;`` under -fsingle-precision-constant, then
+    the double product truncated to int32."""
+    raw = round(deg * 600000.0)
+    return raw, math.trunc(raw * float(np.float32(1e7) * (np.float32(1.0) / np.float32(600000.0))))
+
+
+def test_that_ap_ais_positions_are_the_nmea_positions_again():
+    """Paper Case 1's static craft3 at (15, 11) m from the SITL home: through AP_AIS it came out 0.16 m north
+    and 0.52 m west of where the NMEA put it (measured on real ArduRover, tools.sitl --ardupilot)."""
+    home = geodesy.DEFAULT_HOME
+    lat, lon = geodesy.ned_to_geodetic(15.0, 11.0, home)
+    (raw_lat, lat_e7), (raw_lon, lon_e7) = ap_ais_e7(lat), ap_ais_e7(lon)
+    n_nmea, e_nmea = flat_earth_ned(home.lat_deg, home.lon_deg, raw_lat / 600000.0, raw_lon / 600000.0)
+    n_e7, e_e7 = flat_earth_ned(home.lat_deg, home.lon_deg, lat_e7 * 1e-7, lon_e7 * 1e-7)
+    assert n_e7 - n_nmea == pytest.approx(0.16, abs=0.02) and e_e7 - e_nmea == pytest.approx(-0.52, abs=0.02)
+    msg = SimpleNamespace(MMSI=755887784, lat=lat_e7, lon=lon_e7, COG=0, heading=0, velocity=0,
+                          flags=decode.AIS_FLAGS_VALID_COG | decode.AIS_FLAGS_VALID_VELOCITY, dimension_bow=0,
+                          dimension_stern=0, dimension_port=0, dimension_starboard=0, tslc=0)
+    c = decode.decode_ais_vessel(msg, SETTINGS)
+    assert (c.lat_deg, c.lon_deg) == (raw_lat / 600000.0, raw_lon / 600000.0)
+    assert flat_earth_ned(home.lat_deg, home.lon_deg, c.lat_deg, c.lon_deg) == pytest.approx((15.0, 11.0), abs=0.1)
+    off = decode.decode_ais_vessel(msg, LinkSettings(ais_undo_ap_ais_scale=False))
+    assert (off.lat_deg, off.lon_deg) == (lat_e7 * 1e-7, lon_e7 * 1e-7)
+
+
+def test_that_every_ais_vessel_of_the_real_capture_has_the_ap_ais_scale(guided):
+    msgs = [m for m in guided if m.get_type() == "AIS_VESSEL"]
+    assert all(decode.undo_ap_ais_scale(m.lat, m.lon) is not None for m in msgs)
+
+
+def test_that_positions_not_scaled_by_ap_ais_are_rarely_touched_and_never_far():
+    """Exact degE7 (any other source): a pair matches AP_AIS's pattern by chance 1 time in ~280 (1/16.7 per
+    number); the recovered value is then within one NMEA step (0.19 m) plus the 3.8e-8 shortfall of it."""
+    rng = np.random.default_rng(9)
+    lat_e7 = rng.integers(-900_000_000, 900_000_000, 20_000)
+    lon_e7 = rng.integers(-1_800_000_000, 1_800_000_000, 20_000)
+    moved = 0
+    for la, lo in zip(lat_e7.tolist(), lon_e7.tolist()):
+        got = decode.undo_ap_ais_scale(la, lo)
+        if got is not None:
+            moved += 1
+            assert abs(got[0] - la * 1e-7) <= 1 / 600000.0 + 4e-8 * 90 and abs(got[1] - lo * 1e-7) <= 1 / 600000.0 + 4e-8 * 180
+    assert 20_000 / 280 * 0.6 < moved < 20_000 / 280 * 1.5
 
 
 def gpi(**kw):
