@@ -146,7 +146,10 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                                  own_max_speed_mps=g.max_speed_mps if risk else math.inf)
     U_biased = U
     if mode in ("colregs", "emergency"):
-        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles,
+        # the same planned motion judges whether a contact is past: two slowed vessels side by side move
+        # nearly tangentially, and on their measured velocities the sign of tcpa followed every wobble,
+        # toggling the bias each step (a cooperating pair eroded 0.35 m of separation that way, fast-3-00851)
+        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, risk_vel, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=g.method == "velocity_obstacle")
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m

@@ -119,3 +119,22 @@ def test_that_no_safe_velocity_is_said_once_with_the_contact_and_the_reason():
     assert len(outs[0].messages[0]) <= 50                      # one STATUSTEXT
     assert outs[1].messages == () and outs[2].messages == ()   # said once
     assert outs[0].rules["mmsi:235012345"].startswith("2(b): no safe velocity")
+
+
+def test_that_the_velocity_obstacle_method_judges_a_contact_past_on_its_planned_motion():
+    # head-on contact 12 m ahead coming south at 0.3 m/s; own planned motion U is north at 0.4 m/s (closing),
+    # but the constraint has own backing south at 0.38 m/s, so on the measured velocities the range opens
+    # (tcpa < 0: "past", no bias). Judged on the measured velocity, a pair whose velocities wobble toggled the
+    # bias every step (fast-3-00851: two cooperating vessels side by side lost 0.35 m of separation to it).
+    from companion.guidance.colregs import cpa
+    from companion.pilot import plan_velocity
+    contact = Obstacle("h", np.array([12.0, 0.3]), np.array([-0.3, 0.0]), 3.5, 2.0)
+    backing = np.array([-0.38, 0.0])
+    assert cpa(np.zeros(2), backing, contact.pos_ned_m, contact.vel_ned_mps)[1] < 0.0
+    eta = np.zeros(3)
+    new = plan_velocity(NEW_PARAMS, PilotMemory(), eta, backing, [contact], GOAL, 0.0)
+    assert new.mode == "colregs" and new.roles["h"] == "head_on"
+    turn = math.degrees(math.atan2(new.desired_vel_ned_mps[1], new.desired_vel_ned_mps[0]))
+    assert turn >= NEW.colregs.min_alteration_deg - 1e-6          # starboard bias kept
+    paper = plan_velocity(PARAMS, PilotMemory(), eta, backing, [contact], GOAL, 0.0)   # the paper's: measured
+    np.testing.assert_allclose(paper.desired_vel_ned_mps, paper.target_vel_ned_mps)
