@@ -26,7 +26,7 @@ SUITE = CONFIG_DIR / "scenarios" / "encounters_fast"
 ALL = sorted(SUITE.glob("*.toml"))
 # dead astern at 2x our top speed, and from the port quarter at 1.8x: the two overtaking geometries
 DEFAULT = [SUITE / "astern_20_o1.toml", SUITE / "quarter_port160_18.toml"]
-SPEEDUP = 20.0
+SPEEDUP = 10.0      # 20x lost commands to the load here: 0.15 s of wall stall is a 3 s GUIDED timeout
 
 
 def run(path: Path, out: Path) -> dict:

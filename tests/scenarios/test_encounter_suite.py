@@ -138,3 +138,30 @@ def test_that_every_escapable_fast_encounter_is_kept_clear_and_the_rest_is_said(
     else:   # physics: report it, early, and arrive anyway
         assert summary["colav"]["messages"], "no 'cannot clear' message"
         assert summary["colav"]["messages"][0]["t_s"] <= 2.0
+
+
+# -- escapable overlaps found by the random campaigns (issue 10), regenerated from (family, seed, index) --
+# Each overlapped with the velocity-obstacle default before the fix named (min disc separation, m):
+CAMPAIGN_REGRESSIONS = [
+    ("fast", 3, 215, False),   # -0.384: fled ahead of three faster targets (truncated cone; contact_horizon_s)
+    ("fast", 3, 942, False),   # -0.625: the largest-CPA velocity over 25 s ran ahead of faster traffic
+    ("fast", 3, 851, False),   # -0.055: two cooperating vessels side by side, bias toggled each step ('past'
+                               # judged on the measured velocities; now on the planned motion)
+    ("fast", 21, 27, True),    # -0.322 with AIS noise: ran alongside a faster crosser (contact_horizon_s)
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family,seed,index,noise", CAMPAIGN_REGRESSIONS,
+                         ids=[f"{f}-{s}-{i:05d}{'-noise' if n else ''}" for f, s, i, n in CAMPAIGN_REGRESSIONS])
+def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
+    import zlib
+    from tools import campaign_random
+    stem = campaign_random.scenario_name(family, seed, index)
+    spec = campaign.RunSpec(stem, "default", campaign.settings_for(None, []), f"{family}:{seed}:{index}", None,
+                            (seed ^ zlib.crc32(stem.encode())) if noise else None)   # tools.campaign.plan's seed
+    row = campaign.run_one(spec)["row"]
+    assert not row["error"], row["error"]
+    assert row["escapability"] == "escapable"
+    assert row["min_separation_m"] >= 0.0 and row["collisions"] == 0, row["min_separation_m"]
+    assert row["arrived"] == row["controlled"]
