@@ -161,10 +161,8 @@ def _least_violation(H, g, A_obs, lo_obs, oct_rows, vmax, backend, status, spent
 #   cut-off disc (far in time): n . (V - v_j) >= n . (p + R n) / tau  (n: from p / tau toward w_ref)
 #
 # linearized at the desired relative velocity w_ref = U' - v_j, as ORCA does (van den Berg et al.
-# 2011, full responsibility: traffic may not act). A contact faster than our top speed gets the
-# whole cone (no cut-off, tau = inf, :func:`contact_horizon_s`): a velocity that meets it only
-# after the horizon runs ahead of it on its track, and we cannot outrun it later; the escape is
-# sideways, now. The side is the rules' choice when w_ref is inside the cone, else the nearer edge. Side "port": w turned clockwise of p, the contact passes
+# 2011, full responsibility: traffic may not act). The side is the rules' choice when w_ref is
+# inside the cone, else the nearer edge. Side "port": w turned clockwise of p, the contact passes
 # left of own track relative to it; for a contact forward of the beam (the only ones the rules
 # give a side) that is own port side, what a turn to starboard gives (rules 14, 16, 17(c)).
 
@@ -239,13 +237,6 @@ def min_separation_within_m(own_pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, 
     return math.hypot(rx + vx * t, ry + vy * t) - radii_m
 
 
-def contact_horizon_s(ob: Obstacle, horizon_s: float, max_speed_mps: float) -> float:
-    """The cone's time horizon (s) for one contact: ``horizon_s``, or inf for a contact faster than
-    our top speed (see above; a truncated cone let own flee ahead of three faster targets, fast-3-00215,
-    and the largest-CPA velocity over 25 s did the same, fast-3-00942)."""
-    return math.inf if ob.speed_mps > max_speed_mps else horizon_s
-
-
 MAX_SIDE_CHOICES = 3            # 3^3 QPs of two variables at most
 DEFAULT_DEPARTURE_COST = 0.01   # (m/s)^2: hysteresis of a latched edge (0.1 m/s of |V - U'|)
 RULE_DEPARTURE_COST = 0.04      # (m/s)^2: leaving the rules' side (0.2 m/s of |V - U'|)
@@ -256,10 +247,8 @@ _ESCAPE_SPEEDS = (1.0, 0.66, 0.33)
 def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                      obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
-    least disc separation over the horizon (worst contact; for a contact faster than our top speed
-    over all time, :func:`contact_horizon_s`) is largest, and that separation (m).
+    least disc separation over the horizon (worst contact) is largest, and that separation (m).
     Ties (within 1 cm) go to the velocity nearest the desired one."""
-    horizons = [contact_horizon_s(ob, horizon_s, max_speed_mps) for ob in obstacles]
     cands = [np.zeros(2), np.asarray(desired_vel_ned_mps, float)]
     for k in range(_ESCAPE_DIRECTIONS):
         a = 2.0 * math.pi * k / _ESCAPE_DIRECTIONS
@@ -267,8 +256,8 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
             cands.append(f * max_speed_mps * np.array([math.cos(a), math.sin(a)]))
     best, best_key, best_sep = cands[0], None, -math.inf
     for v in cands:
-        sep = min((min_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, h)
-                   for ob, h in zip(obstacles, horizons)), default=math.inf)
+        sep = min((min_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s)
+                   for ob in obstacles), default=math.inf)
         key = (round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
         if best_key is None or key > best_key:
             best, best_key, best_sep = v, key, sep
@@ -307,8 +296,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
             A, lo = constraint_rows(own_pos_ned_m, own_disc_radius_m, [ob], h_s, margin_m)
             rows.append(ConeRow(ob.ident, A[0], float(lo[0]), None, False))
         else:
-            rows.append(cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, margin_m=margin_m,
-                                 horizon_s=contact_horizon_s(ob, horizon_s, max_speed_mps),
+            rows.append(cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, horizon_s=horizon_s, margin_m=margin_m,
                                  h_s=h_s, side=sides.get(ob.ident)))
     spent = 0.0
 
@@ -333,8 +321,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     for i in biting:
         ob, r = obstacles[i], rows[i]
         asked = sides.get(ob.ident)
-        legs = [cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, margin_m=margin_m,
-                         horizon_s=contact_horizon_s(ob, horizon_s, max_speed_mps),
+        legs = [cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, horizon_s=horizon_s, margin_m=margin_m,
                          h_s=h_s, side=sd, leg=True) for sd in ("port", "starboard")]
         opts = [(r, 0.0)] + [(lg, departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST)
                               if (asked is not None and lg.side != asked) or (asked is None and r.side is not None)
@@ -369,7 +356,6 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, threats or list(obstacles),
                               max_speed_mps=max_speed_mps, horizon_s=horizon_s)
     worst = [ob.ident for ob in (threats or obstacles)
-             if min_separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m,
-                                        contact_horizon_s(ob, horizon_s, max_speed_mps)) < 0.0]
+             if min_separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
     return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(rows), spent, max(0.0, -sep)),
                          sides_kept, departed, tuple(worst))

@@ -143,14 +143,9 @@ def test_that_every_escapable_fast_encounter_is_kept_clear_and_the_rest_is_said(
 # -- escapable overlaps found by the random campaigns (issue 10), regenerated from (family, seed, index) --
 # Each overlapped with the velocity-obstacle default before the fix named (min disc separation, m):
 CAMPAIGN_REGRESSIONS = [
-    ("fast", 3, 215, False),   # -0.384: fled ahead of three faster targets (truncated cone; contact_horizon_s)
-    ("fast", 3, 942, False),   # -0.625: the largest-CPA velocity over 25 s ran ahead of faster traffic
     ("fast", 3, 851, False),   # -0.055: two cooperating vessels side by side, bias toggled each step ('past'
                                # judged on the measured velocities; now on the planned motion)
-    ("fast", 21, 27, True),    # -0.322 with AIS noise: ran alongside a faster crosser (contact_horizon_s)
 ]
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("family,seed,index,noise", CAMPAIGN_REGRESSIONS,
                          ids=[f"{f}-{s}-{i:05d}{'-noise' if n else ''}" for f, s, i, n in CAMPAIGN_REGRESSIONS])

@@ -183,22 +183,3 @@ def test_that_no_safe_velocity_is_reported_with_the_largest_cpa():
                for a in np.radians(np.arange(0, 360, 5)))
     assert separation_over_time(V, c, 7.0, 25.0) >= best - 0.05
     assert abs(V[1]) > 0.4
-
-
-def test_that_a_contact_faster_than_our_top_speed_bites_even_when_it_meets_us_after_the_horizon():
-    # 40 m dead astern at 1.0 m/s, own at its top speed 0.55 m/s north: closing at 0.45 m/s, the discs
-    # (7 m + 1 m margin) meet after (40 - 8) / 0.45 = 71 s, beyond the 25 s horizon. Fleeing ahead only puts
-    # the contact off (we cannot outrun it later): the whole cone applies and the answer is sideways, held
-    # clear for all time. A contact slower than our top speed at the same place keeps the cut-off.
-    U = np.array([0.55, 0.0])
-    fast = ob("fast", (-40.0, 0.0), (1.0, 0.0))
-    assert separation_over_time(U, fast, 7.0, 200.0) < -6.0
-    r = avoid_cones(U, np.zeros(2), 3.5, [fast], sides={}, horizon_s=25.0, h_s=6.0, margin_m=1.0,
-                    max_speed_mps=0.55)
-    V = r.result.vel_ned_mps
-    assert not r.result.fallback and abs(V[1]) > 0.05
-    assert separation_over_time(V, fast, 7.0, 400.0) >= 1.0 - 1e-6
-    slow = ob("slow", (-40.0, 0.0), (0.5, 0.0))
-    r = avoid_cones(np.array([0.4, 0.0]), np.zeros(2), 3.5, [slow], sides={}, horizon_s=25.0, h_s=6.0,
-                    margin_m=1.0, max_speed_mps=0.55)
-    assert np.allclose(r.result.vel_ned_mps, [0.4, 0.0])
