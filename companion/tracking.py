@@ -13,6 +13,14 @@ spectral density q (``accel_psd_m2ps3``), discretised exactly (filterpy's
   report older than the newest one is slotted in by restoring the state before it and
   replaying the later reports. A report older than the whole history is dropped (``too_old``).
 - Duplicates: a report whose timestamp matches one already in the history is dropped.
+- Bounded table: at most ``max_tracks`` contacts (a flood of 10^4 MMSIs must not make the control
+  cycle O(10^4)). When a report of a new contact arrives at a full table, every contact and the
+  newcomer are ranked by threat to own ship (:func:`threat_keys`, constant velocity from the
+  reference own ship the node gives with :meth:`Tracker.set_own`): first the time until the two
+  discs touch (0 if they overlap now; never, or later than ``cap_horizon_s``, ranks as never),
+  then the disc separation now. The least threatening of them is not kept: the newcomer is
+  dropped (``capped``), or it replaces that contact (``evicted``). So the table keeps the
+  contacts that overlap or will soonest, then the nearest.
 - Output: :meth:`Tracker.obstacles_at` predicts every track to the control time without
   changing it, and enlarges the disc to R + k * sigma_pos, sigma_pos = sqrt(max eigenvalue of
   P_pos), so that the QP's disc constraints (paper eq. 8-10) hold for the true position with
@@ -67,6 +75,11 @@ class TrackingSettings:
                                doc="reports kept per track for duplicate detection and out-of-order replay")
     duplicate_tolerance_s: float = spec(1e-3, unit="s", lo=0.0,
                                         doc="reports this close in time to a kept one are duplicates")
+    max_tracks: int = spec(64, lo=1, hi=100_000,
+                           doc="most contacts tracked at once; a new one at a full table replaces the least "
+                               "threatening (time to disc contact, then distance), or is dropped")
+    cap_horizon_s: float = spec(600.0, unit="s", lo=0.0, lo_open=True,
+                                doc="a disc contact predicted later than this ranks as never in the table cap")
     source_hold_s: float = spec(30.0, unit="s", lo=0.0,
                                 doc="a contact the preferred source (direct AIS) reported this recently takes no "
                                     "report from another source (AIS_VESSEL): those are duplicates")
@@ -109,7 +122,9 @@ def cog_sog_velocity(cog_rad: float, sog_mps: float, cog_sigma_rad: float,
 @dataclass(frozen=True, slots=True)
 class TrackerCounters:
     """Diagnostics since the tracker was made. ``out_of_order`` counts reports slotted in by
-    replay (they are also ``accepted``); ``too_old`` those older than the kept history."""
+    replay (they are also ``accepted``); ``too_old`` those older than the kept history; ``capped``
+    reports of a new contact refused at a full table, ``evicted`` contacts they replaced there;
+    ``cleared`` tracks dropped by :meth:`Tracker.clear` (an autopilot reboot)."""
 
     accepted: int = 0
     duplicates: int = 0
@@ -118,6 +133,9 @@ class TrackerCounters:
     gated: int = 0
     reinitialised: int = 0
     expired: int = 0
+    capped: int = 0
+    evicted: int = 0
+    cleared: int = 0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -179,6 +197,27 @@ def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
     return pos, np.array([x2, x3]), math.sqrt(max(lam, 0.0))
 
 
+def threat_keys(rel_pos_m: np.ndarray, rel_vel_mps: np.ndarray, reach_m: np.ndarray,
+                horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(time to disc contact (N,) s, disc separation now (N,) m) of N contacts; smaller is more threatening.
+
+    rel_pos_m, rel_vel_mps (N, 2): contact minus own ship (NED); reach_m (N,): sum of the two disc
+    radii. Under constant velocity the discs touch at the first t >= 0 with |p + v t| = reach:
+    0 if they overlap now, +inf if never or after ``horizon_s``.
+    """
+    p, v, reach = np.asarray(rel_pos_m, float), np.asarray(rel_vel_mps, float), np.asarray(reach_m, float)
+    dist = np.hypot(p[:, 0], p[:, 1])
+    a = np.einsum("ij,ij->i", v, v)
+    b = np.einsum("ij,ij->i", p, v)                       # half the linear coefficient
+    c = dist * dist - reach * reach
+    disc = b * b - a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where((a > 0) & (disc >= 0) & (b < 0), (-b - np.sqrt(np.maximum(disc, 0.0))) / a, np.inf)
+    t = np.where(c <= 0, 0.0, t)
+    t = np.where(t > horizon_s, np.inf, t)
+    return t, dist - reach
+
+
 @functools.lru_cache(maxsize=8)
 def gate_threshold(probability: float, dof: int) -> float:
     """chi2 quantile of the innovation gate (scipy's ppf costs ~100 us; it is called per report)."""
@@ -192,6 +231,20 @@ class Tracker:
         self.settings = settings
         self._tracks: dict[str, _Track] = {}
         self._counts = dict.fromkeys(TrackerCounters.__slots__, 0)
+        self._own_pos_ned_m = np.zeros(2)          # reference for the table cap's threat ranking
+        self._own_vel_ned_mps = np.zeros(2)
+        self._own_disc_radius_m = 0.0
+
+    def set_own(self, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, disc_radius_m: float) -> None:
+        """Own ship (NED position (2,) m, velocity (2,) m/s, disc radius m) for the table cap's ranking."""
+        self._own_pos_ned_m = np.asarray(pos_ned_m, float)[:2].copy()
+        self._own_vel_ned_mps = np.asarray(vel_ned_mps, float)[:2].copy()
+        self._own_disc_radius_m = float(disc_radius_m)
+
+    def clear(self) -> None:
+        """Drop every track (a new autopilot time base); the counters go on (counted ``cleared``)."""
+        self._counts["cleared"] += len(self._tracks)
+        self._tracks.clear()
 
     @property
     def counters(self) -> TrackerCounters:
@@ -262,6 +315,9 @@ class Tracker:
         """Apply one report; True if it now shapes the track (accepted, slotted in, or restarted it)."""
         tr = self._tracks.get(report.ident)
         if tr is None:
+            if len(self._tracks) >= self.settings.max_tracks and not self._make_room(report):
+                self._counts["capped"] += 1
+                return False
             self._tracks[report.ident] = self._new_track(report)
             self._counts["accepted"] += 1
             return True
@@ -278,6 +334,27 @@ class Tracker:
         tr.t_s, (tr.x, tr.p), tr.last = report.t_s, result, report
         tr.candidate, tr.candidate_count = None, 0
         self._counts["accepted"] += 1
+        return True
+
+    def _make_room(self, r: Report) -> bool:
+        """Full table, new contact r: evict the least threatening track if r ranks above it (module
+        docstring); False if r itself ranks last. O(max_tracks), vectorized."""
+        idents = list(self._tracks)
+        tracks = [self._tracks[i] for i in idents]
+        x = np.array([tr.x for tr in tracks])                                  # (N, 4)
+        dt = r.t_s - np.array([tr.t_s for tr in tracks])
+        pos = np.vstack([x[:, :2] + dt[:, None] * x[:, 2:], np.asarray(r.pos_ned_m, float)[None, :]])
+        vel_r = np.zeros(2) if r.vel_ned_mps is None else np.asarray(r.vel_ned_mps, float)
+        vel = np.vstack([x[:, 2:], vel_r[None, :]])
+        reach = np.array([tr.last.disc_radius_m for tr in tracks] + [r.disc_radius_m]) + self._own_disc_radius_m
+        t_hit, sep = threat_keys(pos - self._own_pos_ned_m, vel - self._own_vel_ned_mps, reach,
+                                 self.settings.cap_horizon_s)
+        order = np.lexsort((sep, t_hit))            # most threatening first; the newcomer (last) loses ties
+        worst = int(order[-1])
+        if worst == len(tracks):
+            return False
+        del self._tracks[idents[worst]]
+        self._counts["evicted"] += 1
         return True
 
     def _out_of_order(self, tr: _Track, r: Report) -> bool:
@@ -379,12 +456,16 @@ class SourcePreference:
     def __init__(self, preferred: str, hold_s: float):
         self.preferred, self.hold_s = preferred, hold_s
         self._last_preferred_s: dict[str, float] = {}
+        self._prune_at = 1024                # entries past hold_s are dropped when the dict grows past this
         self.duplicates: dict[str, int] = {}
 
     def accept(self, ident: str, source: str, t_s: float) -> bool:
         """Should this report of ``ident`` from ``source``, heard at ``t_s``, reach the tracker?"""
         if source == self.preferred:
             self._last_preferred_s[ident] = max(t_s, self._last_preferred_s.get(ident, -math.inf))
+            if len(self._last_preferred_s) > self._prune_at:   # bounded under a flood of MMSIs, amortized O(1)
+                self._last_preferred_s = {i: t for i, t in self._last_preferred_s.items() if t_s - t <= self.hold_s}
+                self._prune_at = max(1024, 2 * len(self._last_preferred_s))
             return True
         if t_s - self._last_preferred_s.get(ident, -math.inf) <= self.hold_s:
             self.duplicates[source] = self.duplicates.get(source, 0) + 1

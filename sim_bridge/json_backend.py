@@ -11,8 +11,14 @@ as traffic at their initial velocity.
 What real SITL does, and the answer:
 * frame_count + 1: step and reply (the normal case);
 * the same frame_count again (SITL resends after 1 s without a reply): the same reply, no step;
-* frame_count going back (SITL restarted): the world restarts from the scenario's start;
+* frame_count going back because SITL restarted: the world restarts from the scenario's start.
+  A restarted SITL counts from 0 again, after a silence (a new process), maybe from a new port. So
+  only a count at most ``RESTART_MAX_FRAME`` after at least ``RESTART_SILENCE_S`` without a packet
+  is a restart; any other datagram whose count goes back is stale (counted, no reply, no step):
+  one forged datagram must not throw the world back to its start;
 * frame_count jumping forward: one step, counted as a gap;
+* a datagram from another address than the one being answered: counted (``strangers``), ignored,
+  unless it is a restart as above (then that address is answered from then on);
 * no packets: the world stays paused (receive timeout loop);
 * wrong size or magic: counted and ignored, no reply.
 
@@ -57,6 +63,8 @@ from sim_bridge.world import WorldState, initial_world, step_world
 
 log = logging.getLogger("sim_bridge.json")
 
+RESTART_MAX_FRAME = 100     # a restarted SITL's first frames (lock-step: it waits for each reply)
+RESTART_SILENCE_S = 0.5     # wall time without a packet before a count back to near 0 is a restart
 BOW_SHARE = 1.0    # rudder-bow-throttle: the bow tunnel's share at full rudder (2 N m on Cybership II)
 OUTPUT_LAYOUTS = ("rudder-throttle", "rudder-bow-throttle", "channel-table")
 
@@ -83,17 +91,22 @@ class Counters:
     resets: int = 0
     gaps: int = 0
     malformed: int = 0
+    stale: int = 0
+    strangers: int = 0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Lockstep:
-    """Backend memory between packets: the world, the last frame answered and its reply."""
+    """Backend memory between packets: the world, the last frame answered and its reply, whom it
+    answers (``peer``) and when (wall s) its last packet came."""
 
     world: WorldState
     last_frame: int | None = None
     last_reply: bytes = b""
     tau_body: np.ndarray | None = None
     counters: Counters = Counters()
+    peer: object = None
+    last_rx_s: float = -math.inf
 
 
 def make_sim(scenario: Scenario, vessel_name: str | None = None, outputs: str = "rudder-throttle") -> JsonSim:
@@ -117,8 +130,10 @@ def make_sim(scenario: Scenario, vessel_name: str | None = None, outputs: str = 
     return JsonSim(name, VesselModel.from_config(cfg), tau_of_pwm, start)
 
 
-def on_datagram(sim: JsonSim, st: Lockstep, data: bytes) -> tuple[Lockstep, bytes | None]:
-    """Answer one datagram: the new backend state and the reply (None for a malformed packet)."""
+def on_datagram(sim: JsonSim, st: Lockstep, data: bytes, addr: object = None,
+                now_s: float = math.inf) -> tuple[Lockstep, bytes | None]:
+    """Answer one datagram from ``addr`` at wall time ``now_s``: the new backend state and the reply
+    (None: malformed, stale or a stranger's; see the module docstring)."""
     c = st.counters
     try:
         pkt = parse_servo_packet(data)
@@ -127,14 +142,20 @@ def on_datagram(sim: JsonSim, st: Lockstep, data: bytes) -> tuple[Lockstep, byte
     c = replace(c, packets=c.packets + 1)
     world = st.world
     if st.last_frame is not None:
+        restart = (pkt.frame_count < st.last_frame and pkt.frame_count <= RESTART_MAX_FRAME
+                   and now_s - st.last_rx_s >= RESTART_SILENCE_S)
+        if addr != st.peer and not restart:
+            return replace(st, counters=replace(c, strangers=c.strangers + 1)), None
         if pkt.frame_count == st.last_frame:
-            return replace(st, counters=replace(c, resends=c.resends + 1)), st.last_reply
-        if pkt.frame_count < st.last_frame:
+            return replace(st, counters=replace(c, resends=c.resends + 1), last_rx_s=now_s), st.last_reply
+        if restart:
             world, c = sim.start, replace(c, resets=c.resets + 1)
+        elif pkt.frame_count < st.last_frame:
+            return replace(st, counters=replace(c, stale=c.stale + 1)), None
         elif pkt.frame_count > st.last_frame + 1:
             c = replace(c, gaps=c.gaps + 1)
     world, tau, reply = _step(sim, world, pkt)
-    return Lockstep(world, pkt.frame_count, reply, tau, replace(c, steps=c.steps + 1)), reply
+    return Lockstep(world, pkt.frame_count, reply, tau, replace(c, steps=c.steps + 1), addr, now_s), reply
 
 
 def state_reply(sim: JsonSim, world: WorldState, tau_body: np.ndarray) -> bytes:
@@ -201,9 +222,9 @@ class JsonBackend:
                 raise
             idle_since, warned = time.monotonic(), False
             before = self.state.counters
-            self.state, reply = on_datagram(self.sim, self.state, data)
+            self.state, reply = on_datagram(self.sim, self.state, data, addr, time.monotonic())
             if reply is None:
-                log.debug("ignored %d-byte datagram from %s (malformed)", len(data), addr)
+                log.debug("ignored %d-byte datagram from %s (malformed, stale or not from SITL)", len(data), addr)
                 continue
             self.sock.sendto(reply, addr)
             if self.state.counters.resets != before.resets:
@@ -277,7 +298,8 @@ def main_json(argv: list[str]) -> int:
     finally:
         c = backend.state.counters
         print(f"sim_bridge: {c.packets} packets, {c.steps} steps, {c.resends} resends, {c.resets} resets, "
-              f"{c.gaps} gaps, {c.malformed} malformed; t = {backend.state.world.t_s:.3f} s", flush=True)
+              f"{c.gaps} gaps, {c.malformed} malformed, {c.stale} stale, {c.strangers} from strangers; "
+              f"t = {backend.state.world.t_s:.3f} s", flush=True)
         sock.close()
         if server is not None:
             server.close()

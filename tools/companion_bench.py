@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import socket
 import subprocess
 import sys
@@ -131,8 +132,11 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
     ap = FakeAutopilot()
     stats = workdir / f"bench_{n_contacts}.json"
     goal_lat, goal_lon = geodesy.ned_to_geodetic(100.0, 0.0, HOME)
+    config = workdir / f"companion_{n_contacts}.toml"    # the default settings, the track table sized to hold them all
+    config.write_text(re.sub(r"(?m)^max_tracks = \d+", f"max_tracks = {max(64, n_contacts)}",
+                             (REPO_ROOT / "config" / "companion.toml").read_text()))
     proc = subprocess.Popen([sys.executable, "-m", "companion", "--connect", f"tcp:127.0.0.1:{ap.port}",
-                             "--target-system", "1", "--guided-always", f"--goal={goal_lat},{goal_lon}",
+                             "--config", str(config), "--target-system", "1", "--guided-always", f"--goal={goal_lat},{goal_lon}",
                              "--stats", str(stats), "--duration", f"{seconds + 20:g}", "--name", f"bench{n_contacts}"],
                             cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=(workdir / f"bench_{n_contacts}.log").open("wb"))
     latency_us: list[float] = []

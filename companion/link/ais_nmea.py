@@ -30,7 +30,7 @@ import numpy as np
 from pyais.exceptions import InvalidNMEAMessageException, UnknownMessageException
 from pyais.messages import AISSentence
 
-from companion.link.decode import AisContact, Rejected, ais_hull
+from companion.link.decode import AisContact, Rejected, ais_hull, clamped_dimensions
 from companion.link.settings import LinkSettings
 from companion.tracking import cog_sog_velocity
 
@@ -261,9 +261,11 @@ def contact_of(p: AisPosition, dimensions_m: tuple[int, int, int, int] | None, s
             course = None
         if course is not None:
             vel, cov = cog_sog_velocity(course, p.sog_mps, sigma, settings.ais_sog_sigma_mps)
+    clamped = False
     if dimensions_m is not None:
         offset, r = ais_hull(*dimensions_m, p.heading_rad is not None, settings.ais_default_hull_radius_m)
+        clamped = clamped_dimensions(*dimensions_m)[4]
     else:
         offset, r = np.zeros(2), settings.ais_default_hull_radius_m
     return AisContact(p.mmsi, p.lat_deg, p.lon_deg, p.heading_rad, vel, cov, offset, r,
-                      r + settings.ais_safety_margin_m, age_s)
+                      r + settings.ais_safety_margin_m, age_s, clamped)

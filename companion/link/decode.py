@@ -14,6 +14,14 @@ hull centre, which lies ((bow - stern) / 2 ahead, (starboard - port) / 2 to star
 antenna; the centre is used when the heading is valid (else the antenna, with r = the largest of
 the four distances, which still covers the hull along either axis). The disc is R = r + delta,
 delta = ``[link] ais_safety_margin_m``. No dimensions: r = ``ais_default_hull_radius_m``.
+
+Dimension bounds: an AIS transponder can say at most 511 m to bow or stern and 63 m to either side
+(9- and 6-bit fields, ITU-R M.1371); an AIS_VESSEL with more did not come from one, and is rejected
+(``Rejected("dimension_bow")`` etc., counted by the node). Within those, the largest ships afloat are
+about 460 m long and 70 m wide (ULCS, Seawise Giant 458 m x 69 m), so L and B are clamped to
+``MAX_AIS_LENGTH_M`` and ``MAX_AIS_BEAM_M`` (bow/stern, port/starboard scaled down together, so the
+antenna stays where it was along the hull); ``AisContact.dimensions_clamped`` says so and the node
+counts it (``ais_dimensions_clamped``). One forged frame then cannot make a 65 km disc.
 """
 
 from __future__ import annotations
@@ -44,6 +52,10 @@ AIS_FLAGS_HIGH_VELOCITY = _mavlink.AIS_FLAGS_HIGH_VELOCITY
 AIS_FLAGS_VALID_DIMENSIONS = _mavlink.AIS_FLAGS_VALID_DIMENSIONS
 AIS_HEADING_UNKNOWN_CDEG = 36000            # heading/COG >= 36000 means not available
 GPI_HDG_UNKNOWN = 65535
+AIS_MAX_BOW_STERN_M = 511                   # the largest an AIS transponder can say (9 bits, 511 = 511 m or more)
+AIS_MAX_PORT_STARBOARD_M = 63               # (6 bits)
+MAX_AIS_LENGTH_M = 460.0                    # the largest ships afloat (~458 m x 69 m)
+MAX_AIS_BEAM_M = 70.0
 
 
 class Rejected(ValueError):
@@ -179,15 +191,28 @@ class AisContact:
     hull_radius_m: float
     disc_radius_m: float
     age_s: float                       # tslc: time since the last AIS report of this vessel
+    dimensions_clamped: bool = False   # L or B was beyond the largest ships and was clamped
 
     @property
     def ident(self) -> str:
         return f"mmsi:{self.mmsi}"
 
 
+def clamped_dimensions(bow_m: float, stern_m: float, port_m: float,
+                       starboard_m: float) -> tuple[float, float, float, float, bool]:
+    """(bow, stern, port, starboard, clamped): L = bow + stern at most MAX_AIS_LENGTH_M and B = port +
+    starboard at most MAX_AIS_BEAM_M, each pair scaled by one factor (module docstring)."""
+    length, beam = bow_m + stern_m, port_m + starboard_m
+    f_l = MAX_AIS_LENGTH_M / length if length > MAX_AIS_LENGTH_M else 1.0
+    f_b = MAX_AIS_BEAM_M / beam if beam > MAX_AIS_BEAM_M else 1.0
+    return bow_m * f_l, stern_m * f_l, port_m * f_b, starboard_m * f_b, f_l < 1.0 or f_b < 1.0
+
+
 def ais_hull(bow_m: float, stern_m: float, port_m: float, starboard_m: float,
              heading_known: bool, default_radius_m: float) -> tuple[np.ndarray, float]:
-    """(centre offset body (2,), hull radius r) from AIS dimensions; see the module docstring."""
+    """(centre offset body (2,), hull radius r) from AIS dimensions (clamped to the largest ships);
+    see the module docstring."""
+    bow_m, stern_m, port_m, starboard_m, _ = clamped_dimensions(bow_m, stern_m, port_m, starboard_m)
     if bow_m + stern_m <= 0.0 and port_m + starboard_m <= 0.0:
         return np.zeros(2), default_radius_m
     if not heading_known:
@@ -214,13 +239,18 @@ def decode_ais_vessel(msg, settings: LinkSettings) -> AisContact:
             course = None
         if course is not None:
             vel, cov = cog_sog_velocity(course, sog, sigma, settings.ais_sog_sigma_mps)
+    clamped = False
     if flags & AIS_FLAGS_VALID_DIMENSIONS:
-        offset, r = ais_hull(msg.dimension_bow, msg.dimension_stern, msg.dimension_port,
-                             msg.dimension_starboard, heading is not None, settings.ais_default_hull_radius_m)
+        dims = (_finite("dimension_bow", msg.dimension_bow, 0, AIS_MAX_BOW_STERN_M),
+                _finite("dimension_stern", msg.dimension_stern, 0, AIS_MAX_BOW_STERN_M),
+                _finite("dimension_port", msg.dimension_port, 0, AIS_MAX_PORT_STARBOARD_M),
+                _finite("dimension_starboard", msg.dimension_starboard, 0, AIS_MAX_PORT_STARBOARD_M))
+        clamped = clamped_dimensions(*dims)[4]
+        offset, r = ais_hull(*dims, heading is not None, settings.ais_default_hull_radius_m)
     else:
         offset, r = np.zeros(2), settings.ais_default_hull_radius_m
     age = _finite("tslc", msg.tslc, 0.0, 255.0)
-    return AisContact(mmsi, lat, lon, heading, vel, cov, offset, r, r + settings.ais_safety_margin_m, age)
+    return AisContact(mmsi, lat, lon, heading, vel, cov, offset, r, r + settings.ais_safety_margin_m, age, clamped)
 
 
 def ais_report(contact: AisContact, to_ned: ToNed, t_s: float, settings: LinkSettings) -> Report:

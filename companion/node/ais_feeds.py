@@ -37,6 +37,7 @@ from companion.tracking import SourcePreference, TrackingSettings
 
 DIRECT, AUTOPILOT = "nmea", "mavlink"
 QUIET_FACTOR = 6.0   # no AIS_VESSEL at all for 6 x [link] ais_starvation_s (60 s): said once
+TRACKED_S_KEPT = 1000   # per-ship tracked time in the stats: the longest this many, the rest summed
 
 
 class AisFeeds:
@@ -58,6 +59,7 @@ class AisFeeds:
         self.starved: set[str] = set()
         self.starvation = {"events": 0, "seconds": 0.0, "ships": [], "quiet_events": 0}
         self.tracked_s: dict[str, float] = {}
+        self.tracked_s_other = {"ships": 0, "seconds": 0.0}   # ships pushed out of tracked_s (a flood of MMSIs)
         self.lost: dict[str, int] = {}
         self._lost_now: set[str] = set()
         self._last_account_s: float | None = None
@@ -128,6 +130,12 @@ class AisFeeds:
         for ident in last_report_s:
             self.tracked_s[ident] = self.tracked_s.get(ident, 0.0) + dt
             self._first_seen_s.setdefault(ident, t_s)
+        if len(self._first_seen_s) > len(last_report_s):     # only tracked contacts: bounded by the table cap
+            self._first_seen_s = {i: v for i, v in self._first_seen_s.items() if i in last_report_s}
+        if len(self._last_ais_vessel_s) > 2 * len(last_report_s) + 64:
+            self._last_ais_vessel_s = {i: v for i, v in self._last_ais_vessel_s.items() if i in last_report_s}
+        if len(self.tracked_s) > 2 * TRACKED_S_KEPT:
+            self._fold_tracked_s()
         for ident in sorted(last_report_s):
             silent = t_s - last_report_s[ident]
             if silent > self.expiry_s and ident in in_band and ident not in self._lost_now:
@@ -157,6 +165,13 @@ class AisFeeds:
         self.starved = starved
         return say
 
+    def _fold_tracked_s(self) -> None:
+        """Keep the TRACKED_S_KEPT longest-tracked ships (and those tracked now); sum the rest."""
+        keep = set(sorted(self.tracked_s, key=self.tracked_s.get, reverse=True)[:TRACKED_S_KEPT]) | set(self._first_seen_s)
+        for ident in [i for i in self.tracked_s if i not in keep]:
+            self.tracked_s_other["ships"] += 1
+            self.tracked_s_other["seconds"] += self.tracked_s.pop(ident)
+
     def stats(self) -> dict:
         return {
             "inputs": {inp.url: dict(inp.counters) for inp in self.inputs},
@@ -169,6 +184,7 @@ class AisFeeds:
             "starvation": {**self.starvation, "seconds": round(self.starvation["seconds"], 2),
                            "active": bool(self.starved)},
             "tracked_s": {k: round(v, 2) for k, v in sorted(self.tracked_s.items())},
+            "tracked_s_other": {**self.tracked_s_other, "seconds": round(self.tracked_s_other["seconds"], 2)},
             "lost": dict(sorted(self.lost.items())),
         }
 

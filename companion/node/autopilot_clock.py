@@ -1,13 +1,39 @@
 """The autopilot's clock (``time_boot_ms``) as the node's time base, and the control schedule on it.
 
 Dynamics and tracks run on this clock, so a sped-up simulator just runs faster. A step is due
-when the clock has advanced one control period (within 5 %) since the last one. A clock that goes
-back by more than ``REBOOT_JUMP_S`` is a reboot: the time base restarts from the new value.
+when the clock has advanced one control period (within 5 %) since the last one.
+
+Discontinuities need corroboration. One frame can claim any time_boot_ms (on an unsigned link
+anyone can send one as the autopilot), and taking it as a reboot wipes the tracks, the pilot's
+memory and the mission. So a time more than ``REBOOT_JUMP_S`` back (a reboot) or more than
+``JUMP_AHEAD_S`` ahead (telemetry back after an outage) only starts a *candidate* series; it
+becomes the clock when ``CONFIRM_FRAMES`` frames in a row continue it (each later than the last
+and at most ``JUMP_AHEAD_S`` after it) with no frame of the current series in between. A frame
+that continues the current series refutes the candidate: a rebooted autopilot no longer sends its
+old clock. A rebooted autopilot costs ``CONFIRM_FRAMES`` fixes (0.5 s at 10 Hz) with no step; a
+forged frame, or a burst of them with inconsistent times, changes nothing. Frames not taken are
+counted in :attr:`AutopilotClock.counters`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 REBOOT_JUMP_S = 1.0      # smaller steps back are reordering and are ignored (time never goes back)
+JUMP_AHEAD_S = 10.0      # a larger step ahead (e.g. after a link outage) needs corroboration too
+CONFIRM_FRAMES = 5       # consecutive frames of a new series that make it the clock
+
+
+@dataclass(frozen=True, slots=True)
+class ClockStep:
+    """What one telemetry time did: ``accepted`` (on the clock's series; False: held as a candidate
+    or refused), ``rebooted`` (a confirmed series that went back), ``jumped`` (a confirmed series
+    ahead), ``due`` (a control step is due now)."""
+
+    accepted: bool
+    rebooted: bool = False
+    jumped: bool = False
+    due: bool = False
 
 
 class AutopilotClock:
@@ -15,15 +41,41 @@ class AutopilotClock:
         self.period_s = 1.0 / control_rate_hz
         self.t_s: float | None = None             # newest own-ship time seen
         self.last_control_s: float | None = None
+        self._candidate: list[float] = []         # times of an unconfirmed new series
+        self.counters = {"candidate_frames": 0, "candidates_refuted": 0, "jumps_ahead": 0}
 
-    def advance(self, t_boot_s: float) -> tuple[bool, bool]:
-        """Take a telemetry time; (rebooted, control step due)."""
-        rebooted = self.t_s is not None and t_boot_s + REBOOT_JUMP_S < self.t_s
-        if rebooted:
+    def advance(self, t_boot_s: float) -> ClockStep:
+        """Take a telemetry time (s)."""
+        if self.t_s is None:
             self.t_s = t_boot_s
+            return ClockStep(True, due=self._due())
+        if self.t_s - REBOOT_JUMP_S <= t_boot_s <= self.t_s + JUMP_AHEAD_S:
+            if self._candidate:
+                self._candidate = []
+                self.counters["candidates_refuted"] += 1
+            self.t_s = max(self.t_s, t_boot_s)
+            return ClockStep(True, due=self._due())
+        cand = self._candidate
+        if cand and cand[-1] < t_boot_s <= cand[-1] + JUMP_AHEAD_S:
+            cand.append(t_boot_s)
+        else:
+            if cand:
+                self.counters["candidates_refuted"] += 1
+            self._candidate = cand = [t_boot_s]
+        self.counters["candidate_frames"] += 1
+        if len(cand) < CONFIRM_FRAMES:
+            return ClockStep(False)
+        back = t_boot_s < self.t_s
+        self._candidate = []
+        self.t_s = t_boot_s
+        if back:
             self.last_control_s = None
-        self.t_s = t_boot_s if self.t_s is None else max(self.t_s, t_boot_s)
+        else:
+            self.counters["jumps_ahead"] += 1
+        return ClockStep(True, rebooted=back, jumped=not back, due=self._due())
+
+    def _due(self) -> bool:
         due = self.last_control_s is None or self.t_s - self.last_control_s >= 0.95 * self.period_s
         if due:
             self.last_control_s = self.t_s
-        return rebooted, due
+        return due

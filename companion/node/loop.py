@@ -30,7 +30,7 @@ from companion.link import decode, encode
 from companion.link.connection import Link
 from companion.node import takeover
 from companion.node.ais_feeds import AUTOPILOT, DIRECT, AisFeeds
-from companion.node.autopilot_clock import AutopilotClock
+from companion.node.autopilot_clock import CONFIRM_FRAMES, JUMP_AHEAD_S, AutopilotClock
 from companion.node.dispatch import Dispatcher
 from companion.node.mission import Mission
 from companion.node.node_stats import NodeStats
@@ -40,6 +40,7 @@ from companion.node.own_ship import OwnShip
 from companion.node.position_watch import PositionWatch
 from companion.node.static_world import StaticWorld
 from companion.node.watchdog import LinkWatchdog
+from companion.geometry import body_to_ned
 from companion.obstacle import disc_separation_m
 from companion.pilot import PilotMemory, PilotOutput, PilotParams, pilot_step
 from companion.settings import CompanionSettings
@@ -144,6 +145,9 @@ class Node:
 
     def _on_global_position(self, msg) -> None:
         fix = decode.decode_global_position(msg, self.ls)
+        step = self.autopilot_clock.advance(fix.t_boot_s)
+        if not step.accepted:        # off the clock's series: a forged frame, or a new series not yet confirmed
+            return
         if self.own.set_home(fix.lat_deg, fix.lon_deg):
             self.log(f"origin from the first fix {fix.lat_deg:.7f}, {fix.lon_deg:.7f}")
             self.static.set_home(self.own.home)
@@ -152,10 +156,11 @@ class Node:
         self.position.on_fix(self.clock())
         if previous is not None and 3.0 * self.autopilot_clock.period_s < fix.t_boot_s - previous.t_boot_s < 10.0:
             self._slow_telemetry(fix.t_boot_s - previous.t_boot_s)
-        rebooted, due = self.autopilot_clock.advance(fix.t_boot_s)
-        if rebooted:
+        if step.rebooted:
             self._autopilot_rebooted(fix.t_boot_s)
-        if due:
+        elif step.jumped:
+            self.log(f"autopilot clock jumped ahead to {fix.t_boot_s:.2f} s (confirmed by {CONFIRM_FRAMES} fixes)")
+        if step.due:
             self.control_step(self.t_s)
 
     def _slow_telemetry(self, gap_s: float) -> None:
@@ -170,8 +175,9 @@ class Node:
         """time_boot_ms went back: a new time base. Tracks, the pilot's memory and the mission as
         read are of the old one; the autopilot forgot the message rates we asked for."""
         self.stats.count("autopilot_reboots")
-        self.log(f"autopilot clock went back to {t_boot_s:.2f} s (reboot?): tracks, pilot memory and mission cleared")
-        self.tracker = Tracker(self.settings.tracking)
+        self.log(f"autopilot clock went back to {t_boot_s:.2f} s ({CONFIRM_FRAMES} fixes in a row, none of the old "
+                 "clock): a reboot; tracks, pilot memory and mission cleared")
+        self.tracker.clear()           # its counters go on: nothing lost from the stats
         self.ais.clock_restarted(self.settings.tracking)
         self.memory = PilotMemory()
         self.mission = Mission()
@@ -221,6 +227,10 @@ class Node:
         self.output.request("ais_type", build)
 
     def _on_system_time(self, msg) -> None:
+        t_boot_s = int(msg.time_boot_ms) * 1e-3
+        if self.t_s is not None and abs(t_boot_s - self.t_s) > JUMP_AHEAD_S:   # not on our clock: not believed
+            self.stats.count("system_time_off_clock")
+            return
         self.ais.on_system_time(int(msg.time_unix_usec), int(msg.time_boot_ms))
 
     def on_ais_contact(self, contact: decode.AisContact, source: str = AUTOPILOT) -> None:
@@ -229,6 +239,8 @@ class Node:
         if self.own.home is None or self.t_s is None:
             self.stats.count("ais_before_origin")
             return
+        if contact.dimensions_clamped:
+            self.stats.count("ais_dimensions_clamped")
         if not self.ais.accept(contact.ident, source, self.t_s):
             self.stats.count(f"ais_duplicate.{source}")
             return
@@ -285,6 +297,7 @@ class Node:
             return None
         wall0 = time.perf_counter()
         eta, nu = state
+        self.tracker.set_own(eta[:2], body_to_ned(nu[:2], eta[2]), self.options.disc_radius_m)   # the cap's ranking
         obstacles = self.tracker.obstacles_at(t_s)
         g = self.settings.guidance
         in_band = {ob.ident for ob in obstacles       # a contact lost in here is held, not dropped
@@ -482,6 +495,7 @@ class Node:
             "commands_sent": self.output.commands_sent, "link_losses": self.watchdog.losses, "link_ok": self.link_ok,
             "position_ok": self.position_problem is None, "position_problem": self.position_problem,
             "tracker": {k: getattr(self.tracker.counters, k) for k in self.tracker.counters.__slots__},
+            "autopilot_clock": dict(self.autopilot_clock.counters),
             "ais": self.ais.stats(),
             "static_world": {"zones": len(self.static.zones), **self.static.counters},
             "link": {"received": dict(sorted(c.received.items())), "bad_data": c.bad_data,

@@ -104,6 +104,15 @@ class Autopilot(FakeAutopilot):
             if obey:
                 self.obey()
 
+    def sail_until(self, cond, timeout_s: float, **sail_kw) -> bool:
+        """Sail in 0.5 s chunks of autopilot time until ``cond()`` (the companion may start slowly here)."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.sail(0.5, **sail_kw)
+            if cond():
+                return True
+        return bool(cond())
+
     def of(self, msg_type: str, since: int = 0) -> list:
         return [m for m in self.received[since:] if m.get_type() == msg_type]
 
@@ -206,8 +215,7 @@ def test_that_an_operator_choosing_hold_in_the_middle_of_a_takeover_is_never_ove
     contact = lambda: [ap.ais(235012345, 16.0, 0.0)]           # noqa: E731  static, 16 m ahead: colregs band
     try:
         ap.boot()
-        ap.sail(4.0, extra=contact, obey=True)
-        assert wait_for(lambda: (ap.poll() or True) and ap.mode == 15, 30.0), "no take-over"
+        assert ap.sail_until(lambda: ap.mode == 15, 60.0, extra=contact, obey=True), "no take-over"
         ap.sail(1.0, extra=contact, obey=True)
         ap.mode = 4                                            # the operator: HOLD, the contact still ahead
         ap.send(ap.heartbeat())

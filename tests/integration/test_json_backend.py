@@ -232,7 +232,18 @@ def test_resends_pauses_resets_and_junk_are_handled_like_real_sitl(backend):
     assert state3["timestamp"] == pytest.approx(state["timestamp"] + 1 / 1200, abs=1e-8)
     assert state3["position"][0] >= state["position"][0]
 
-    # frame counter back to 0 (SITL restarted): the world restarts from the scenario's start
+    # a count back to 0 with no silence before it (a forged or stale datagram, the fuzz finding), or from
+    # another socket: no reply, no step, counted; the world carries on
+    assert ardupilot.no_reply(pack_servo_packet(1200, 0, pwm))
+    assert StandIn(addr).no_reply(pack_servo_packet(1200, 601, pwm))
+    assert (be.state.counters.resets, be.state.counters.stale, be.state.counters.strangers) == (0, 1, 1)
+    _, state3b = ardupilot.exchange(pack_servo_packet(1200, 601, pwm))
+    assert state3b["timestamp"] == pytest.approx(state3["timestamp"] + 1 / 1200, abs=1e-8)
+
+    # SITL restarted (a new process: a silence, then counting from 0, here from a new port): the world
+    # restarts from the scenario's start
+    time.sleep(0.6)
+    ardupilot = StandIn(addr)
     _, state4 = ardupilot.exchange(pack_servo_packet(1200, 0, (1500, 0, 1500) + (0,) * 13))
     assert be.state.counters.resets == 1
     assert state4["timestamp"] == pytest.approx(1 / 1200, abs=1e-8)

@@ -302,3 +302,80 @@ def test_that_a_kept_contact_outlives_expiry_until_the_hold_limit():
     assert tracker.expire(120.0, keep={"mmsi:1"}) == []
     assert tracker.expire(120.5, keep={"mmsi:1"}) == ["mmsi:1"]    # held at most lost_hold_max_s
     assert tracker.counters.expired == 2
+
+
+# -- the bounded table (issue 13: a flood of MMSIs) ---------------------------------------------
+def test_that_threat_keys_give_the_hand_computed_time_to_disc_contact():
+    from companion.tracking import threat_keys
+    pos = np.array([[100.0, 0.0], [5.0, 0.0], [-100.0, 0.0], [100.0, 20.0], [100.0, 6.0], [5000.0, 0.0]])
+    vel = np.array([[-5.0, 0.0], [1.0, 0.0], [-5.0, 0.0], [-5.0, 0.0], [-5.0, 0.0], [-5.0, 0.0]])
+    reach = np.full(6, 10.0)
+    t, sep = threat_keys(pos, vel, reach, horizon_s=600.0)
+    # head-on: (100 - 10) / 5; overlapping now: 0; opening: never; passes 20 m abeam of a 10 m reach: never;
+    # passes 6 m abeam: (100 - 5 t)^2 + 36 = 100 -> t = 92 / 5; 4990 m / 5 m/s = 998 s > horizon: never
+    assert t.tolist() == pytest.approx([18.0, 0.0, math.inf, math.inf, 18.4, math.inf])
+    assert sep.tolist() == pytest.approx([90.0, -5.0, 90.0, math.hypot(100, 20) - 10, math.hypot(100, 6) - 10, 4990.0])
+
+
+def report_at(ident, t_s, pos, vel=(0.0, 0.0), disc=5.0):
+    return Report(ident, t_s, np.array(pos, float), np.array(vel, float), disc, 2.0)
+
+
+def test_that_a_full_table_drops_the_least_threatening_contact_for_a_more_threatening_one():
+    tracker = Tracker(TrackingSettings(max_tracks=3))
+    tracker.set_own(np.zeros(2), np.array([2.0, 0.0]), 5.0)     # own ship heading north at 2 m/s
+    tracker.update(report_at("mmsi:1", 0.0, (0.0, 300.0)))        # abeam, 300 m: never meets, nearest
+    tracker.update(report_at("mmsi:2", 0.0, (0.0, -800.0)))       # abeam, 800 m: never meets
+    tracker.update(report_at("mmsi:3", 0.0, (0.0, 2000.0)))       # abeam, 2 km: never meets, the least threat
+    assert tracker.update(report_at("mmsi:4", 1.0, (400.0, 0.0), (-3.0, 0.0)))   # head-on: meets in 78 s
+    assert tracker.idents == ["mmsi:1", "mmsi:2", "mmsi:4"]
+    assert not tracker.update(report_at("mmsi:5", 1.0, (0.0, 5000.0)))          # further than all: dropped
+    assert tracker.idents == ["mmsi:1", "mmsi:2", "mmsi:4"]
+    c = tracker.counters
+    assert (c.accepted, c.evicted, c.capped) == (4, 1, 1)
+    # a known contact's reports are never capped, and a second report of a dropped one is ranked again
+    assert tracker.update(report_at("mmsi:2", 2.0, (0.0, -800.0)))
+    assert tracker.update(report_at("mmsi:5", 3.0, (10.0, 1.0)))                 # now overlapping us
+    assert "mmsi:5" in tracker.idents and "mmsi:2" not in tracker.idents
+
+
+def test_that_ten_thousand_mmsis_keep_the_table_at_its_cap_with_the_threats_in_it():
+    settings = TrackingSettings(max_tracks=32)
+    tracker = Tracker(settings)
+    tracker.set_own(np.zeros(2), np.array([2.0, 0.0]), 5.0)
+    threats = {"mmsi:1": ((60.0, 0.0), (-2.0, 0.0)), "mmsi:2": ((0.0, 8.0), (0.0, 0.0))}
+    rng = np.random.default_rng(3)
+    t = 0.0
+    for k in range(10_000):
+        t += 0.01
+        if k % 1000 == 0:                                        # the real threats keep reporting
+            for ident, (pos, vel) in threats.items():
+                p = np.array(pos) + np.array(vel) * t
+                tracker.update(report_at(ident, t, p, vel))
+        ang = rng.uniform(0, 2 * math.pi)
+        r = rng.uniform(500.0, 5000.0)
+        tracker.update(report_at(f"mmsi:{100_000 + k}", t, (r * math.cos(ang), r * math.sin(ang)),
+                                 rng.normal(0.0, 3.0, 2)))
+        assert len(tracker) <= settings.max_tracks
+    assert set(threats) <= set(tracker.idents)
+    assert len(tracker.obstacles_at(t)) == settings.max_tracks
+    c = tracker.counters
+    # every new ident was either refused or admitted, and each admission past the cap evicted one
+    assert c.capped + c.evicted + settings.max_tracks == 10_000 + len(threats)
+
+
+def test_that_clearing_the_tracks_keeps_the_counters():
+    tracker, t_last = steady_track(TrackingSettings())
+    accepted = tracker.counters.accepted
+    tracker.clear()
+    assert len(tracker) == 0
+    assert tracker.counters.accepted == accepted and tracker.counters.cleared == 1
+
+
+def test_that_the_source_preference_forgets_contacts_past_its_hold_under_a_flood():
+    from companion.tracking import SourcePreference
+    pref = SourcePreference("nmea", hold_s=30.0)
+    for k in range(20_000):
+        pref.accept(f"mmsi:{k}", "nmea", k * 0.1)                # 10 new ships a second
+        assert len(pref._last_preferred_s) <= 2048
+    assert not pref.accept("mmsi:19999", "mavlink", 2000.0)      # the recent one is still held

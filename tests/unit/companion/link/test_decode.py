@@ -109,11 +109,37 @@ def test_that_the_fast_ais_vessel_sails_its_heading_and_gets_the_disc_of_its_dim
     # heading 8100 cdeg, velocity 1034 cm/s, flags 0xc54 (no VALID_COG bit 2)
     assert c.vel_ned_mps[0] == pytest.approx(10.34 * math.cos(math.radians(81.0)))
     assert c.vel_ned_mps[1] == pytest.approx(10.34 * math.sin(math.radians(81.0)))
-    # bow 260 + stern 398 = 658 m long, port 4 + starboard 63 = 67 m wide: r = 329, R = r + 1.5
-    assert c.hull_radius_m == pytest.approx(329.0)
-    assert c.disc_radius_m == pytest.approx(330.5)
-    # hull centre (260 - 398) / 2 = -69 m ahead (i.e. aft), (63 - 4) / 2 = 29.5 m to starboard
-    np.testing.assert_allclose(c.centre_offset_body_m, [-69.0, 29.5])
+    # bow 260 + stern 398 = 658 m long (SITL's random dimensions; no ship is): clamped to 460 m, bow and
+    # stern scaled by 460 / 658; port 4 + starboard 63 = 67 m wide (kept): r = 230, R = r + 1.5
+    assert c.dimensions_clamped
+    assert c.hull_radius_m == pytest.approx(230.0)
+    assert c.disc_radius_m == pytest.approx(231.5)
+    # hull centre (260 - 398) / 2 * 460 / 658 m ahead (i.e. aft), (63 - 4) / 2 = 29.5 m to starboard
+    np.testing.assert_allclose(c.centre_offset_body_m, [-69.0 * 460 / 658, 29.5])
+
+
+@pytest.mark.parametrize("field,value", [("dimension_bow", 512), ("dimension_stern", 65535),
+                                         ("dimension_port", 64), ("dimension_starboard", 255)])
+def test_that_dimensions_no_transponder_can_send_are_rejected_by_name(field, value):
+    dims = dict(dimension_bow=30, dimension_stern=10, dimension_port=2, dimension_starboard=6)
+    dims[field] = value
+    msg = SimpleNamespace(MMSI=235012345, lat=-352950000, lon=1491250000, COG=9000, heading=9000, velocity=500,
+                          flags=decode.AIS_FLAGS_VALID_DIMENSIONS, tslc=0, **dims)
+    with pytest.raises(decode.Rejected) as exc:
+        decode.decode_ais_vessel(msg, SETTINGS)
+    assert exc.value.field == field
+
+
+def test_that_the_largest_dimensions_a_transponder_sends_give_at_most_the_largest_ship():
+    msg = SimpleNamespace(MMSI=235012345, lat=-352950000, lon=1491250000, COG=9000, heading=36000, velocity=500,
+                          flags=decode.AIS_FLAGS_VALID_DIMENSIONS, tslc=0, dimension_bow=511, dimension_stern=511,
+                          dimension_port=63, dimension_starboard=63)
+    c = decode.decode_ais_vessel(msg, SETTINGS)
+    # heading unknown: r = the largest distance from the antenna, 511 * 460 / 1022 = 230 m (not 511 m)
+    assert c.dimensions_clamped and c.hull_radius_m == pytest.approx(230.0)
+    ok = decode.decode_ais_vessel(SimpleNamespace(**{**vars(msg), "dimension_bow": 300, "dimension_stern": 100,
+                                                     "dimension_port": 30, "dimension_starboard": 30}), SETTINGS)
+    assert not ok.dimensions_clamped and ok.hull_radius_m == 300.0
 
 
 def test_that_an_ais_report_sits_at_the_hull_centre_and_is_back_dated_by_tslc():

@@ -94,6 +94,12 @@ def test_that_an_ais_vessel_gives_a_disc_about_its_hull_or_is_rejected(mmsi, lat
     if c.vel_ned_mps is not None:
         assert np.all(np.isfinite(c.vel_ned_mps)) and np.hypot(*c.vel_ned_mps) <= LINK.max_speed_mps + 1e-9
         assert np.all(np.isfinite(c.vel_cov_ned_mps2)) and np.all(np.linalg.eigvalsh(c.vel_cov_ned_mps2) >= -1e-12)
+    if flags & decode.AIS_FLAGS_VALID_DIMENSIONS:
+        # more than a transponder can say was rejected above; beyond the largest ships, L and B are clamped
+        assert max(bow, stern) <= decode.AIS_MAX_BOW_STERN_M and max(port, stbd) <= decode.AIS_MAX_PORT_STARBOARD_M
+        assert c.dimensions_clamped == (bow + stern > decode.MAX_AIS_LENGTH_M or port + stbd > decode.MAX_AIS_BEAM_M)
+        assert c.hull_radius_m <= decode.MAX_AIS_LENGTH_M
+        bow, stern, port, stbd, _ = decode.clamped_dimensions(bow, stern, port, stbd)
     if flags & decode.AIS_FLAGS_VALID_DIMENSIONS and (bow + stern > 0 or port + stbd > 0):
         # The hull rectangle's corners, from the antenna (body: forward, starboard). As documented, r = max(L, B) / 2
         # about the centre covers the length and the beam; a corner sticks out by up to (sqrt 2 - 1) r (a wide

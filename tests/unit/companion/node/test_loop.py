@@ -310,18 +310,70 @@ def test_that_an_autopilot_reboot_restarts_the_time_base_and_commanding_goes_on(
     assert node.tracker.idents == ["mmsi:235012345"]
     seps_before = len(link.of("NAMED_VALUE_FLOAT"))
     node.handle(ap.heartbeat(GUIDED))
-    sail(node, ap, clock, 0.2, 0.3)                             # time_boot_ms back near 0: a reboot
+    accepted = node.tracker.counters.accepted
+    sail(node, ap, clock, 0.2, 0.6)                             # time_boot_ms back near 0: four fixes, a candidate
+    assert node.stats.counters.get("autopilot_reboots", 0) == 0 and node.tracker.idents == ["mmsi:235012345"]
+    sail(node, ap, clock, 0.6, 0.7)                             # the fifth in a row, none of the old clock: a reboot
     assert node.stats.counters["autopilot_reboots"] == 1 and node.tracker.idents == []
     assert "COLAV autopilot rebooted: tracks cleared" in [m.text for m in link.of("STATUSTEXT")]
     for m in ap.mission(60.0, 0.0):                             # the mission is read again
         node.handle(m)
     n0 = len(link.of("SET_POSITION_TARGET_LOCAL_NED"))
-    sail(node, ap, clock, 0.3, 2.0, extra=lambda t: [ap.ais(235012345, 16.0, 0.0)])
+    sail(node, ap, clock, 0.7, 2.0, extra=lambda t: [ap.ais(235012345, 16.0, 0.0)])
     targets = link.of("SET_POSITION_TARGET_LOCAL_NED")[n0:]
-    assert len(targets) >= 15 and all(t.time_boot_ms < 2100 for t in targets)
+    assert len(targets) >= 12 and all(t.time_boot_ms < 2100 for t in targets)
     assert len(link.of("NAMED_VALUE_FLOAT")) > seps_before      # COLAV_SEP on the new clock at once
     d = node.stats_dict()
-    assert d["time_in_mode_s"]["free"] + d["time_in_mode_s"]["colregs"] == pytest.approx(1.9 + 1.6, abs=0.3)
+    assert d["time_in_mode_s"]["free"] + d["time_in_mode_s"]["colregs"] == pytest.approx(1.9 + 1.3, abs=0.3)
+    # the tracker's counters go on across the reboot (before: a new tracker, the old counts lost)
+    assert d["tracker"]["accepted"] >= accepted + 13 and d["tracker"]["cleared"] == 1
+
+
+def test_that_forged_fixes_with_an_old_time_from_the_autopilots_sysid_wipe_nothing():
+    # The fuzz finding: one GLOBAL_POSITION_INT from sysid 1 claiming time_boot_ms 0 was a "reboot".
+    node, link, clock = make_node(guided_always=True)
+    ap = AutopilotMessages()
+    boot(node, ap, GUIDED, goal=(60.0, 0.0))
+    forged = [0.0, 0.001, 4.0e6, 1.0, 1.1, 1.2, 1.3]           # even four consistent ones in a row
+    k = iter(range(10**6))
+
+    def attack(t):
+        return [ap.heartbeat(GUIDED), ap.ais(235012345, 16.0, 0.0)] + [
+            ap.fix(forged[next(k) % len(forged)], 500.0, 500.0) for _ in range(4)]
+    sail(node, ap, clock, 49.0, 50.0, extra=lambda t: [ap.ais(235012345, 16.0, 0.0)])   # the clock is known
+    sail(node, ap, clock, 50.0, 55.0, extra=attack)
+    assert node.stats.counters.get("autopilot_reboots", 0) == 0
+    assert node.tracker.idents == ["mmsi:235012345"] and node.mission.goal_latlon_deg(None) is not None
+    assert node.t_s == pytest.approx(54.9)
+    clock_stats = node.stats_dict()["autopilot_clock"]
+    assert clock_stats["candidate_frames"] == 200 and clock_stats["candidates_refuted"] >= 45
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= 45   # commanding went on at 10 Hz
+    # and none of them was steered by the forged position 700 m away (own ship stays at the origin)
+    assert all(abs(m.vx) < 3.0 for m in link.of("SET_POSITION_TARGET_LOCAL_NED"))
+
+
+def test_that_a_system_time_off_our_clock_is_not_believed():
+    node, link, clock = make_node(guided_always=True)
+    ap = AutopilotMessages()
+    boot(node, ap, GUIDED)
+    sail(node, ap, clock, 50.0, 51.0)
+    node.handle(ap.wire(ap.mav.system_time_encode(1_700_000_000_000_000, 50_950)))
+    node.handle(ap.wire(ap.mav.system_time_encode(1_800_000_000_000_000, 0)))       # forged: boot time 0
+    assert node.stats.counters["system_time_off_clock"] == 1
+    assert node.ais.utc_s(51.0) == pytest.approx(1_700_000_000.05)
+
+
+def test_that_ais_dimensions_beyond_the_largest_ship_are_clamped_and_counted():
+    node, link, clock = make_node(guided_always=True)
+    ap = AutopilotMessages()
+    boot(node, ap, GUIDED)
+    lat, lon = geodesy.ned_to_geodetic(900.0, 0.0, HOME)
+    big = ap.wire(ap.mav.ais_vessel_encode(235012345, round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 70,
+                                           400, 400, 30, 30, b"", b"", 0, 2 | 4 | 64))   # bow 400 + stern 400
+    sail(node, ap, clock, 50.0, 50.5, extra=lambda t: [big])
+    assert node.stats.counters["ais_dimensions_clamped"] == 4     # 5 sent, the first before our first fix
+    (ob,) = node.tracker.obstacles_at(50.5)
+    assert ob.hull_radius_m == pytest.approx(230.0)        # 800 m long said, 460 m taken
 
 
 def test_that_an_exception_in_the_pilot_is_counted_as_such_logged_once_and_commanding_resumes_after(monkeypatch):
