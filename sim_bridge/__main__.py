@@ -27,6 +27,7 @@ from pathlib import Path
 
 from companion.cli_errors import BAD_INPUT, check_port, check_writable, report_bad_input
 from companion.geodesy import DEFAULT_HOME
+from companion.link.fence import fence_from_zones
 from companion.scenario import Scenario, load_scenario
 from companion.vessel import load_vessel
 from sim_bridge import ais_nmea
@@ -97,7 +98,8 @@ class Bridge:
             params = ap.AutopilotParams(sysid=i + 1, gcs_sysid=args.gcs_sysid, vessel=load_vessel(v.model),
                                         target_ned_m=tuple(v.target_m), home=self.home,
                                         ekf_ready_s=args.ekf_ready_s)
-            ep = Endpoint(v.name, params, "127.0.0.1", args.base_port + 10 * i)
+            ep = Endpoint(v.name, params, "127.0.0.1", args.base_port + 10 * i,
+                          fence=fence_from_zones(scenario.zones, self.home))   # the zones as its fence
             ep.on_client_change = self._client_change(ep)
             self.sel.register(ep.listen, selectors.EVENT_READ, (ep, None))
             self.endpoints.append(ep)

@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.geodesy import geodetic_to_ned, ned_to_geodetic  # noqa: E402
 from companion.geometry import wrap_pi  # noqa: E402
+from companion.link.fence import MISSION_TYPE_FENCE, FenceItem  # noqa: E402
 from sim_bridge import autopilot as ap  # noqa: E402
 from sim_bridge.traffic import AisReport  # noqa: E402
 
@@ -159,9 +160,14 @@ class Client:
 
 
 class Endpoint:
-    """ArduRover-like MAVLink server of one controlled vessel (system id ``params.sysid``, component 1)."""
+    """ArduRover-like MAVLink server of one controlled vessel (system id ``params.sysid``, component 1).
 
-    def __init__(self, name: str, params: ap.AutopilotParams, host: str, port: int):
+    ``fence``: the items it serves for MISSION_TYPE_FENCE downloads (companion.link.fence), as
+    ArduRover stores them; read-only, like the mission.
+    """
+
+    def __init__(self, name: str, params: ap.AutopilotParams, host: str, port: int,
+                 fence: Sequence[FenceItem] = ()):
         self.name = name
         self.params = params
         self.state = ap.AutopilotState()
@@ -171,6 +177,7 @@ class Endpoint:
         self._next_heartbeat_s = 0.0
         self._origin_sent = False
         self._mission = ap.mission_items(params)
+        self._fence = tuple(fence)
         self._view: ShipView | None = None
         self._msg_cache: dict[int, object] = {}
         self.on_client_change: Callable[[Client, bool], None] | None = None
@@ -283,7 +290,8 @@ class Endpoint:
                 c.send(mavlink.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(),
                                                              len(self._mission), 0))
             else:
-                c.send(mavlink.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0,
+                n = len(self._fence) if m.mission_type == MISSION_TYPE_FENCE else 0
+                c.send(mavlink.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), n,
                                                              m.mission_type))
         elif mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self._mission_item(c, m, as_int=mtype == "MISSION_REQUEST_INT")
@@ -361,6 +369,9 @@ class Endpoint:
 
     def _mission_item(self, c: Client, m, as_int: bool) -> None:
         seq = m.seq
+        if getattr(m, "mission_type", 0) == MISSION_TYPE_FENCE:
+            self._fence_item(c, m, as_int)
+            return
         if getattr(m, "mission_type", 0) != 0 or not 0 <= seq < len(self._mission):
             c.send(mavlink.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(),
                                                        mavlink.MAV_MISSION_INVALID_SEQUENCE, 0))
@@ -377,6 +388,23 @@ class Endpoint:
             c.send(mavlink.MAVLink_mission_item_message(
                 m.get_srcSystem(), m.get_srcComponent(), seq, frame, mavlink.MAV_CMD_NAV_WAYPOINT, current, 1,
                 0.0, 0.0, 0.0, 0.0, lat, lon, alt, 0))
+
+    def _fence_item(self, c: Client, m, as_int: bool) -> None:
+        """One fence item as ArduRover sends it (MissionItemProtocol_Fence: frame 0, param1, x/y, z 0)."""
+        if not 0 <= m.seq < len(self._fence):
+            c.send(mavlink.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(),
+                                                       mavlink.MAV_MISSION_INVALID_SEQUENCE, MISSION_TYPE_FENCE))
+            return
+        it = self._fence[m.seq]
+        if as_int:
+            c.send(mavlink.MAVLink_mission_item_int_message(
+                m.get_srcSystem(), m.get_srcComponent(), it.seq, mavlink.MAV_FRAME_GLOBAL, it.command, 0, 0,
+                it.param1, 0.0, 0.0, 0.0, int(round(it.lat_deg * 1e7)), int(round(it.lon_deg * 1e7)), 0.0,
+                MISSION_TYPE_FENCE))
+        else:
+            c.send(mavlink.MAVLink_mission_item_message(
+                m.get_srcSystem(), m.get_srcComponent(), it.seq, mavlink.MAV_FRAME_GLOBAL, it.command, 0, 0,
+                it.param1, 0.0, 0.0, 0.0, it.lat_deg, it.lon_deg, 0.0, MISSION_TYPE_FENCE))
 
     def _params(self) -> dict[str, tuple[float, int]]:
         p = self.params

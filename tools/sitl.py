@@ -271,18 +271,6 @@ def read_stats(path: Path) -> dict | None:
         return None
 
 
-def _hazards_file(scenario, out_dir: Path, home=None) -> Path | None:
-    """The scenario's zones as charted hazards (GeoJSON, WGS-84 around the simulator's home) for
-    the companions' ``--hazards``; None without zones."""
-    if not scenario.zone:
-        return None
-    from companion.geodesy import DEFAULT_HOME
-    from companion.hazards import zones_to_geojson
-    path = out_dir / "hazards.geojson"
-    path.write_text(json.dumps(zones_to_geojson(scenario.zones, home or DEFAULT_HOME), indent=1) + "\n")
-    return path
-
-
 def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, output: str = "guided",
              config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
              record: bool = True, via_mavproxy: bool = False, viewer: str | None = None) -> dict:
@@ -329,11 +317,8 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
         procs.append(sim)
         for i in range(len(scenario.controlled)):
             wait_listening(base + 10 * i, 20.0, sim)
-        hazards = _hazards_file(scenario, out_dir)
-        for i, v in enumerate(scenario.controlled):
+        for i, v in enumerate(scenario.controlled):   # zones: sim_bridge serves them as the fence
             extra = ["--duration", f"{wall_limit + 10:g}"]
-            if hazards is not None:
-                extra += ["--hazards", str(hazards)]
             if record:
                 extra += ["--record", str(recordings[v.name]), "--recording-id", recording_id]
                 extra += ["--viewer", viewer] if viewer else []
