@@ -13,6 +13,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Sequence
 
 from pymavlink import mavutil
 
@@ -64,12 +65,13 @@ def parm_files(output: str) -> list[Path]:
 
 
 def ardurover_command(binary: Path, instance: int, sysid: int, home: Home, heading_deg: float, speedup: float,
-                      output: str, ais_port: int | None) -> list[str]:
-    """One SITL instance: JSON physics from sim_bridge, eeprom wiped, our parameter files, AIS on SERIAL5."""
+                      output: str, ais_port: int | None, extra_parms: Sequence[Path] = ()) -> list[str]:
+    """One SITL instance: JSON physics from sim_bridge, eeprom wiped, our parameter files (then
+    ``extra_parms``, which override them), AIS on SERIAL5."""
     cmd = [str(binary), "--model", "JSON:127.0.0.1", "--speedup", f"{speedup:g}", "-I", str(instance),
            "--rate", str(PHYSICS_RATE_HZ),
            f"--home={home.lat_deg:.8f},{home.lon_deg:.8f},{home.alt_m:g},{heading_deg % 360.0:g}", "-w",
-           "--sysid", str(sysid), "--defaults", ",".join(str(p) for p in parm_files(output))]
+           "--sysid", str(sysid), "--defaults", ",".join(str(p) for p in [*parm_files(output), *extra_parms])]
     if ais_port is not None:
         cmd.append(f"--serial5=tcpclient:127.0.0.1:{ais_port}")
     return cmd
@@ -135,43 +137,88 @@ class Gcs:
     def upload_mission(self, waypoints_latlon: list[tuple[float, float]], timeout_s: float = 60.0) -> None:
         """Home (seq 0, replaced by the autopilot) and one NAV_WAYPOINT per point, by the mission protocol.
         Retried while refused: right after boot the mission storage is not ready yet (MAV_MISSION_NO_SPACE)."""
+        mav = mavutil.mavlink
+        items = [(0.0, 0.0)] + list(waypoints_latlon)
+
+        def item(seq: int) -> None:
+            lat, lon = items[seq]
+            self.m.mav.mission_item_int_send(
+                self.ts, 1, seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT,
+                0, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), 0.0, mav.MAV_MISSION_TYPE_MISSION)
+        self._upload_retried(len(items), item, mav.MAV_MISSION_TYPE_MISSION, timeout_s)
+
+    def upload_fence(self, items, timeout_s: float = 60.0) -> None:
+        """The fence (MISSION_TYPE_FENCE): ``items`` are companion.link.fence.FenceItem (polygon vertices
+        with the vertex count in param1, circles with the radius), stored as ArduRover keeps them."""
+        mav = mavutil.mavlink
+
+        def item(seq: int) -> None:
+            it = items[seq]
+            self.m.mav.mission_item_int_send(
+                self.ts, 1, seq, mav.MAV_FRAME_GLOBAL, it.command, 0, 1, float(it.param1), 0.0, 0.0, 0.0,
+                round(it.lat_deg * 1e7), round(it.lon_deg * 1e7), 0.0, mav.MAV_MISSION_TYPE_FENCE)
+        self._upload_retried(len(items), item, mav.MAV_MISSION_TYPE_FENCE, timeout_s)
+
+    def download(self, mission_type: int, timeout_s: float = 30.0) -> list:
+        """Every MISSION_ITEM_INT of ``mission_type`` as the autopilot holds them (list, items, ack)."""
+        mav = mavutil.mavlink
+        deadline = time.monotonic() + timeout_s
+        count = None
+        while count is None:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"system {self.ts}: no MISSION_COUNT for mission type {mission_type}")
+            self.m.mav.mission_request_list_send(self.ts, 1, mission_type)
+            msg = self.m.recv_match(type="MISSION_COUNT", blocking=True, timeout=1.0)
+            if msg is not None and msg.mission_type == mission_type:
+                count = msg.count
+        got: dict[int, object] = {}
+        while len(got) < count:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"system {self.ts}: download of mission type {mission_type} timed out")
+            seq = next(s for s in range(count) if s not in got)
+            self.m.mav.mission_request_int_send(self.ts, 1, seq, mission_type)
+            msg = self.m.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=1.0)
+            if msg is not None and msg.mission_type == mission_type:
+                got[msg.seq] = msg
+        self.m.mav.mission_ack_send(self.ts, 1, mav.MAV_MISSION_ACCEPTED, mission_type)
+        return [got[s] for s in range(count)]
+
+    def _upload_retried(self, count: int, send_item, mission_type: int, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                return self._upload(waypoints_latlon, max(deadline - time.monotonic(), 1.0))
+                return self._upload(count, send_item, mission_type, max(deadline - time.monotonic(), 1.0))
             except MissionRefused:
                 if time.monotonic() > deadline:
                     raise
                 self.poll(1.0)
 
-    def _upload(self, waypoints_latlon: list[tuple[float, float]], timeout_s: float) -> None:
+    def _upload(self, count: int, send_item, mission_type: int, timeout_s: float) -> None:
         mav = mavutil.mavlink
-        items = [(0.0, 0.0)] + list(waypoints_latlon)
-        self.m.mav.mission_count_send(self.ts, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
+        self.m.mav.mission_count_send(self.ts, 1, count, mission_type)
         deadline = time.monotonic() + timeout_s
         count_sent, requested = time.monotonic(), False
         while time.monotonic() < deadline:
             self.poll()
             msg = self.m.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
                                     timeout=0.5)
+            if msg is not None and getattr(msg, "mission_type", 0) != mission_type:
+                continue
             if msg is None:
                 # The protocol's sender repeats MISSION_COUNT until the first request comes (a busy or
                 # just-booted autopilot can miss it); one lost COUNT used to time the whole upload out.
                 if not requested and time.monotonic() - count_sent > 2.0:
-                    self.m.mav.mission_count_send(self.ts, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
+                    self.m.mav.mission_count_send(self.ts, 1, count, mission_type)
                     count_sent = time.monotonic()
                 continue
             requested = True
             if msg.get_type() == "MISSION_ACK":
                 if msg.type != mav.MAV_MISSION_ACCEPTED:
-                    raise MissionRefused(f"system {self.ts}: mission refused (MAV_MISSION_RESULT {msg.type})")
+                    raise MissionRefused(f"system {self.ts}: mission type {mission_type} refused "
+                                         f"(MAV_MISSION_RESULT {msg.type})")
                 return
-            lat, lon = items[msg.seq]
-            self.m.mav.mission_item_int_send(
-                self.ts, 1, msg.seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT,
-                0, 1, 0.0, 0.0, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), 0.0,
-                mav.MAV_MISSION_TYPE_MISSION)
-        raise RuntimeError(f"system {self.ts}: mission upload timed out")
+            send_item(msg.seq)
+        raise RuntimeError(f"system {self.ts}: upload of mission type {mission_type} timed out")
 
     def arm(self) -> None:
         # Forced (21196): SITL's pre-arm checks know nothing of this hull's outputs; the EKF is ready by now.

@@ -443,10 +443,13 @@ def free_legs(res: RunResult, name: str, target_m, modes: Sequence[tuple[float, 
 
 def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: float = 10.0, output: str = "guided",
                   config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
-                  first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True) -> dict:
+                  first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True,
+                  extra_parms: Sequence[Path] = ()) -> dict:
     """Real ArduRover SITL for every controlled vessel (``-I first_instance + i``), sim_bridge as the JSON
     physics of all of them in one world, traffic as NMEA AIS into each SERIAL5, one companion per vessel
-    on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0.
+    on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0 and
+    uploads the target as the mission and the scenario's zones as the fence. ``extra_parms``: ArduRover
+    parameter files loaded after ours (e.g. config/ardupilot/oa_dijkstra.parm, its own planner).
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -486,6 +489,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     failed = None
     reader = TruthReader(truth)
     names = {n: k for k, n in ap.ROVER_MODES.items()}
+    fence_readback: dict[str, dict] = {}
     try:
         sim_cmd = [sys.executable, "-m", "sim_bridge", str(scenario_path), "--ardupilot-json", "--all-vessels",
                    "--instance", str(first_instance), "--ais-port", str(ais_port), "--held", "--truth", str(truth),
@@ -501,7 +505,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             tmp = tempfile.mkdtemp(prefix=f"usv-colav-ardurover-I{pt.instance}-")
             tmp_dirs.append(tmp)
             cmd = ap.ardurover_command(binary, pt.instance, i + 1, home, v.heading_rad * 180.0 / math.pi, speedup,
-                                       output, ais_port + i)
+                                       output, ais_port + i, extra_parms)
             rovers.append(spawn(cmd, out_dir / f"ardurover-{v.name}.log", cwd=Path(tmp)))
             procs.append(rovers[-1])
         gcs = [ap.Gcs(pt.serial0, i + 1) for i, pt in enumerate(ports)]
@@ -519,6 +523,8 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             g.request_ekf_status()
         for g, v in zip(gcs, ctrl):
             g.upload_mission([ap.mission_latlon(v.target_m, home)])
+            if scenario.zones:   # before EKF ready: the companions' first fence download comes after the origin
+                fence_readback[v.name] = upload_fence_checked(g, scenario.zones, home)
         for g in gcs:
             g.wait("EKF ready", lambda g=g: (g.ekf_flags & ap.EKF_READY) == ap.EKF_READY
                    and not g.ekf_flags & ap.EKF_CONST_POS, ARDUPILOT_SETUP_S)
@@ -583,6 +589,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         "release_t_s": release, "modes": modes, "takeovers": takeovers, "handbacks": handbacks,
         "free_legs": {v.name: free_legs(res, v.name, v.target_m, modes[v.name]) for v in ctrl},
         "texts": {v.name: g.texts[-20:] for v, g in zip(ctrl, gcs)},
+        "fence": fence_readback,
     }
     if failed:
         summary["sitl"]["failure"] = failed
@@ -590,6 +597,26 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     if not quiet:
         print(ardupilot_line(summary, out_dir))
     return summary
+
+
+def upload_fence_checked(gcs, zones, home) -> dict:
+    """Upload ``zones`` as ``gcs``'s autopilot's fence, download it back and compare, item by item.
+
+    Returns {"items": n, "read_back": n, "commands_equal": bool, "max_error_m": float}: the firmware
+    stores lat/lon in degE7 (about 1 cm), param1 (vertex count, radius) as it came."""
+    from companion.link.fence import FenceItem, fence_from_zones, zones_from_fence
+    from companion.zones import Zone
+    sent = fence_from_zones(zones, home)
+    gcs.upload_fence(sent)
+    got = [FenceItem(m.seq, m.command, m.param1, m.x / 1e7, m.y / 1e7) for m in gcs.download(1)]
+    same = [(a.command, a.param1) for a in sent] == [(b.command, b.param1) for b in got]
+    err = float("inf")
+    if same:
+        def pts(z: Zone) -> np.ndarray:
+            return np.atleast_2d(z.center_ned_m) if z.is_circle else z.vertices_ned_m
+        back = zones_from_fence(got, home)
+        err = max(float(np.max(np.hypot(*(pts(a) - pts(b)).T))) for a, b in zip(zones, back))
+    return {"items": len(sent), "read_back": len(got), "commands_equal": same, "max_error_m": err}
 
 
 def ardupilot_line(summary: dict, out_dir: Path) -> str:
@@ -642,6 +669,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--model", default=ARDUPILOT_MODEL,
                     help="--ardupilot: config/vessels/NAME.toml of every controlled vessel (default %(default)s)")
     ap.add_argument("--no-companion", action="store_true", help="--ardupilot: ArduRover alone (tuning)")
+    ap.add_argument("--parm", type=Path, action="append", default=[], metavar="FILE.parm",
+                    help="--ardupilot: an ArduRover parameter file loaded after ours (repeatable), e.g. "
+                         "config/ardupilot/oa_dijkstra.parm for its own planner around the fence")
     ap.add_argument("--viewer", default=None, metavar="ADDR",
                     help="also stream every process to a running rerun viewer (PORT, HOST:PORT or rerun+http URL)")
     args = ap.parse_args(argv)
@@ -671,7 +701,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             summary = run_ardupilot(args.scenario, args.out, binary=binary, speedup=args.speedup, output=args.output,
                                     config=args.config, duration_s=args.duration, first_instance=args.instance,
-                                    model=args.model, companions=not args.no_companion)
+                                    model=args.model, companions=not args.no_companion,
+                                    extra_parms=[resolve(p).resolve() for p in args.parm])
         except KeyboardInterrupt:
             print("interrupted: all processes stopped", file=sys.stderr)
             return 1

@@ -1,9 +1,9 @@
-"""sim_bridge serves the scenario's zones as the autopilot's fence (mission protocol, MISSION_TYPE_FENCE),
-and the companion process reads its zones from there, over real sockets."""
+"""sim_bridge serves the scenario's zones as the autopilot's fence (mission protocol, MISSION_TYPE_FENCE)
+over a real socket, item by item as ArduRover stores them. The companions reading their zones from
+there: tests/integration/test_zones_over_mavlink.py."""
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -18,7 +18,7 @@ from pymavlink import mavutil  # noqa: E402
 from companion.geodesy import DEFAULT_HOME  # noqa: E402
 from companion.link.fence import FenceItem, fence_from_zones, zones_from_fence  # noqa: E402
 from companion.scenario import load_scenario  # noqa: E402
-from tools.sitl import companion_command, free_base_port, spawn, stop_all, wait_listening  # noqa: E402
+from tools.sitl import free_base_port, spawn, stop_all, wait_listening  # noqa: E402
 
 pytestmark = pytest.mark.integration
 
@@ -87,23 +87,3 @@ def test_that_a_ground_station_downloads_the_zones_as_fence_items_like_ardurover
 def mavlink_invalid_sequence() -> int:
     from pymavlink.dialects.v20 import ardupilotmega
     return ardupilotmega.MAV_MISSION_INVALID_SEQUENCE
-
-
-def test_that_the_companion_reads_its_zones_from_the_served_fence_without_a_hazards_file(bridge, tmp_path):
-    scenario = load_scenario(SCENARIO)
-    stats = tmp_path / "craft.stats.json"
-    cmd = companion_command(f"tcp:127.0.0.1:{bridge}", 0, scenario.controlled[0], "guided", stats,
-                            extra=["--duration", "60"])
-    assert "--hazards" not in cmd
-    proc = spawn(cmd, tmp_path / "craft.log")
-    try:
-        end = time.monotonic() + 45.0
-        while time.monotonic() < end and "fence: 4 zones" not in (tmp_path / "craft.log").read_text():
-            assert proc.poll() is None, (tmp_path / "craft.log").read_text()
-            time.sleep(0.2)
-    finally:
-        stop_all([proc])
-    log = (tmp_path / "craft.log").read_text()
-    assert "fence: 4 zones from 7 items" in log, log
-    world = json.loads(stats.read_text())["static_world"]
-    assert world["zones"] == 4 and world["fence_downloads"] >= 1 and world["fence_failures"] == 0
