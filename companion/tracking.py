@@ -75,7 +75,7 @@ class TrackingSettings:
                                doc="reports kept per track for duplicate detection and out-of-order replay")
     duplicate_tolerance_s: float = spec(1e-3, unit="s", lo=0.0,
                                         doc="reports this close in time to a kept one are duplicates")
-    max_tracks: int = spec(64, lo=1, hi=100_000,
+    max_tracks: int = spec(32, lo=1, hi=100_000,
                            doc="most contacts tracked at once; a new one at a full table replaces the least "
                                "threatening (time to disc contact, then distance), or is dropped")
     cap_horizon_s: float = spec(600.0, unit="s", lo=0.0, lo_open=True,

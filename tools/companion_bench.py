@@ -133,7 +133,7 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
     stats = workdir / f"bench_{n_contacts}.json"
     goal_lat, goal_lon = geodesy.ned_to_geodetic(100.0, 0.0, HOME)
     config = workdir / f"companion_{n_contacts}.toml"    # the default settings, the track table sized to hold them all
-    config.write_text(re.sub(r"(?m)^max_tracks = \d+", f"max_tracks = {max(64, n_contacts)}",
+    config.write_text(re.sub(r"(?m)^max_tracks = \d+", f"max_tracks = {max(32, n_contacts)}",
                              (REPO_ROOT / "config" / "companion.toml").read_text()))
     proc = subprocess.Popen([sys.executable, "-m", "companion", "--connect", f"tcp:127.0.0.1:{ap.port}",
                              "--config", str(config), "--target-system", "1", "--guided-always", f"--goal={goal_lat},{goal_lon}",

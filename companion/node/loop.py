@@ -35,7 +35,7 @@ from companion.node.dispatch import Dispatcher
 from companion.node.mission import Mission
 from companion.node.node_stats import NodeStats
 from companion.node.options import NodeOptions
-from companion.node.output import SEVERITY, Output, mode_text
+from companion.node.output import SEVERITY, Output, contact_name, mode_text
 from companion.node.own_ship import OwnShip
 from companion.node.position_watch import PositionWatch
 from companion.node.static_world import StaticWorld
@@ -260,8 +260,15 @@ class Node:
                                                self._peer_disc, self._peer_hull, self.ls))
 
     def _on_mission_current(self, msg) -> None:
-        if self.mission.on_current(int(msg.seq), int(getattr(msg, "total", 0) or 0)) \
-                and self.memory.mode == "arrived":
+        changes = self.mission.changes
+        if not self.mission.on_current(int(msg.seq), int(getattr(msg, "total", 0) or 0)):
+            return
+        if self.mission.changes != changes:
+            self.log(f"the mission changed (total {self.mission.total}): reading item {self.mission.goal_seq()}")
+        if self.mission.reading:
+            self.stats.count("mission_goal_changes")
+            self._retry_mission()         # at once: the old goal holds until the new item is read
+        if self.memory.mode == "arrived":
             self.memory = PilotMemory()   # a new leg: the pilot's "arrived" is final per goal
 
     def _on_mission_count(self, msg) -> None:
@@ -306,6 +313,10 @@ class Node:
         gone = set(self.tracker.expire(t_s, keep=in_band))
         for ident in sorted(gone):
             self.log(f"contact {ident} not heard for {self.settings.tracking.expiry_s:g} s: dropped")
+        if gone and self.link_ok:     # one line per cycle, however many went (a flood must not flood STATUSTEXT)
+            what = contact_name(min(gone)) if len(gone) == 1 else f"{len(gone)} contacts"
+            self.output.say(mavlink.MAV_SEVERITY_INFO,
+                            f"COLAV {what} not heard {self.settings.tracking.expiry_s:g} s: dropped")
         if gone:
             obstacles = [ob for ob in obstacles if ob.ident not in gone]
         for severity, text in self.ais.account(t_s, {i: self.tracker.last_report_s(i) for i in self.tracker.idents},
@@ -432,7 +443,9 @@ class Node:
         if self.link_ok and self.own.fix is None and self._telemetry_asked_at is not None \
                 and now - self._telemetry_asked_at > 5 * self.ls.command_retry_s:
             self._ask_telemetry()
-        if self.link_ok and self.own.home is not None and self.goal_ned_m() is None:
+        missing = self.mission.missing()       # a known item not read yet is read even with a --goal fallback
+        if self.link_ok and self.own.home is not None and missing is not None \
+                and (missing[0] == "item" or self.goal_ned_m() is None):
             self._retry_mission()
         self._ask_ais_type()
         if self.link_ok and self.target_system is not None:

@@ -64,16 +64,26 @@ class Autopilot(FakeAutopilot):
         self._next_hb = 0.0
         self.mode = 15                      # GUIDED; DO_SET_MODE from the companion is obeyed
         self._seen = 0
+        self.mission: dict[int, tuple[float, float]] | None = None   # seq -> (north, east) m; None: no mission
+        self.mission_seq = 1
 
     def heartbeat(self, mode: int | None = None, armed: bool = True):
         return super().heartbeat(self.mode if mode is None else mode, armed)
 
     def obey(self) -> None:
-        """Take the companion's DO_SET_MODE, and say so in a HEARTBEAT, as ArduRover does."""
+        """Take the companion's DO_SET_MODE, and say so in a HEARTBEAT, as ArduRover does; answer its
+        mission requests when there is a mission."""
         for m in self.received[self._seen:]:
             if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_DO_SET_MODE:
                 self.mode = int(m.param2)
                 self.send(self.heartbeat())
+            elif self.mission is not None and m.get_type() == "MISSION_REQUEST_LIST" and m.mission_type == 0:
+                self.send(self.mav.mission_count_encode(255, 196, len(self.mission) + 1, 0))
+            elif self.mission is not None and m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") \
+                    and m.seq in self.mission:
+                lat, lon = geodesy.ned_to_geodetic(*self.mission[m.seq], geodesy.DEFAULT_HOME)
+                self.send(self.mav.mission_item_int_encode(255, 196, m.seq, 6, 16, int(m.seq == self.mission_seq), 1,
+                                                           0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0))
         self._seen = len(self.received)
 
     def boot(self) -> None:
@@ -95,6 +105,8 @@ class Autopilot(FakeAutopilot):
                 self.send(self.mav.gps_raw_int_encode(int(self.t_s * 1e6), gps_fix_type, 0, 0, 0, 0, 0, 0, 0, 12))
             for m in extra():
                 self.send(m)
+            if self.mission is not None and k % 5 == 0:            # MISSION_CURRENT at 2 Hz, as streamed
+                self.send(self.mav.mission_current_encode(self.mission_seq, len(self.mission), 0, 0))
             if fixes and k % every == 0:
                 self.send(self.attitude(self.t_s))
                 self.send(self.fix(self.t_s, 0.0, 0.0))
@@ -315,3 +327,66 @@ def test_that_a_companion_started_before_real_ardurover_sitl_waits_and_then_hear
     assert "retrying in" in text and f"connected to tcp:127.0.0.1:{port}" in text
     assert st["link"]["connect_failures"] >= 1 and st["link"]["connects"] == 1
     assert st["link"]["received"]["HEARTBEAT"] >= 1 and st["target_system"] == 1
+
+
+def test_that_a_mission_changed_in_the_middle_of_an_encounter_is_taken_and_avoidance_goes_on(tmp_path):
+    # Expected: the new goal is read and steered for at once (the old one holds while it is read, so
+    # commanding never pauses), the take-over stays, and nothing is handed back while the contact is in band.
+    ap = Autopilot()
+    ap.mode = 10                                               # AUTO, a mission 100 m north
+    ap.mission = {1: (100.0, 0.0)}
+    comp = start_companion(tmp_path, ap.port, guided_always=False)
+    contact = lambda: [ap.ais(235012345, 16.0, 0.0)]           # noqa: E731  static, 16 m ahead: colregs band
+    try:
+        ap.boot()
+        assert ap.sail_until(lambda: ap.mode == 15 and ap.of("MISSION_REQUEST_INT"), 60.0, extra=contact,
+                             obey=True), "no take-over, or the mission item was not read"
+        ap.sail(1.0, extra=contact, obey=True)
+        before = ap.of("SET_POSITION_TARGET_LOCAL_NED")[-5:]
+        changed_ms, seen = round(ap.t_s * 1000), len(ap.received)
+        ap.mission = {1: (0.0, -100.0), 2: (-100.0, -100.0)}    # a GCS uploads a new mission: 100 m west first
+        assert ap.sail_until(lambda: [m for m in ap.of("MISSION_REQUEST_INT", seen) if m.seq == 1], 60.0,
+                             extra=contact, obey=True), "the new mission was not read"
+        ap.sail(3.0, extra=contact, obey=True)
+    finally:
+        st, text = finish(comp, ap, tmp_path)
+    after = [m for m in ap.of("SET_POSITION_TARGET_LOCAL_NED", seen) if m.time_boot_ms > changed_ms + 1500]
+    gap_ms = max(b.time_boot_ms - a.time_boot_ms for a, b in zip(ap.of("SET_POSITION_TARGET_LOCAL_NED", seen),
+                                                                 ap.of("SET_POSITION_TARGET_LOCAL_NED", seen)[1:]))
+    modes = [m.param2 for m in ap.of("COMMAND_LONG", seen) if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert all(m.vy >= -0.05 for m in before)                  # before: not heading west
+    assert len(after) >= 10 and sum(m.vy for m in after) / len(after) < -0.2   # after: the new goal, west
+    assert gap_ms <= 300                                       # commanding never paused for the change
+    assert ap.mode == 15 and modes == []                       # in band: the take-over stays, no hand-back
+    assert st["counters"]["mission_goal_changes"] == 1 and "the mission changed (total 2)" in text
+    assert not [c for c in st["mode_changes"] if c[1] == "free"]   # avoidance went on throughout
+
+
+def test_that_an_ais_feed_that_stops_ages_the_track_grows_its_disc_then_drops_it_and_says_so(tmp_path):
+    # Expected: while silent the contact's prediction goes on and its disc grows with the uncertainty
+    # (COLAV_SEP, the least disc separation, falls for a contact that does not move); after
+    # [tracking] expiry_s (30 s) of autopilot time it is dropped, said in a STATUSTEXT, and counted.
+    ap = Autopilot()
+    comp = start_companion(tmp_path, ap.port)
+    contact = lambda: [ap.ais(235012345, 0.0, 50.0)]           # noqa: E731  static, 50 m abeam: out of band
+    try:
+        ap.boot()
+        assert ap.sail_until(lambda: len(ap.of("NAMED_VALUE_FLOAT")) >= 4, 60.0, extra=contact)
+        ap.sail(2.0, extra=contact)
+        silent_ms = round(ap.t_s * 1000)                       # the AIS feed stops here; telemetry goes on
+        ap.sail(36.0)
+        assert wait_for(lambda: (ap.poll() or True) and any("dropped" in t for t in ap.texts()), 30.0)
+        ap.sail(4.0)
+    finally:
+        st, text = finish(comp, ap, tmp_path)
+    seps = [(m.time_boot_ms, m.value) for m in ap.of("NAMED_VALUE_FLOAT") if m.name.startswith("COLAV_SEP")]
+    heard = [v for t, v in seps if t <= silent_ms]
+    silent = [(t, v) for t, v in seps if t > silent_ms + 1000]
+    assert heard and 40.0 < heard[-1] < 46.0                  # 50 m less both discs
+    aged = [v for t, v in silent if t < silent_ms + 29_000]
+    assert len(aged) >= 20 and all(b <= a + 1e-3 for a, b in zip(aged, aged[1:]))   # never grows back
+    assert aged[-1] < heard[-1] - 5.0                          # the disc grew by metres while silent
+    drop = "COLAV MMSI 235012345 not heard 30 s: dropped"
+    assert ap.texts().count(drop) == 1 and "contact mmsi:235012345 not heard for 30 s: dropped" in text
+    assert not [t for t, v in silent if t > silent_ms + 31_500]   # nothing left to be near: no COLAV_SEP
+    assert st["tracker"]["expired"] == 1 and st["position_ok"]
