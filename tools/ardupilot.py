@@ -99,6 +99,8 @@ class Gcs:
         self.armed = False
         self.texts: list[str] = []
         self._last_hb = 0.0
+        self.clock_ms: int | None = None          # newest SYSTEM_TIME.time_boot_ms (see request_clock)
+        self.companion_lag_s: list[float] = []    # autopilot clock minus the companion's COLAV_SEP stamp
 
     def poll(self, timeout_s: float = 0.0) -> None:
         """Read what has arrived; heartbeat once a second."""
@@ -120,6 +122,11 @@ class Gcs:
             self.ekf_flags = msg.flags
         elif t == "STATUSTEXT":
             self.texts.append(msg.text)
+        elif t == "SYSTEM_TIME" and msg.get_srcSystem() == self.ts:
+            self.clock_ms = msg.time_boot_ms
+        elif t == "NAMED_VALUE_FLOAT" and msg.name == "COLAV_SEP" and self.clock_ms is not None:
+            # the companion stamps it with the autopilot time of the fix it acted on; ArduPilot routes it here
+            self.companion_lag_s.append((self.clock_ms - msg.time_boot_ms) / 1000.0)
 
     def wait(self, what: str, cond, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -127,6 +134,11 @@ class Gcs:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"system {self.ts}: {what} not within {timeout_s:g} s (last texts: {self.texts[-3:]})")
             self.poll(0.1)
+
+    def request_clock(self, rate_hz: float = 10.0) -> None:
+        """SYSTEM_TIME at ``rate_hz``: with the companion's COLAV_SEP it measures how far behind the companion runs."""
+        self.m.mav.command_long_send(self.ts, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                     mavutil.mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 1e6 / rate_hz, 0, 0, 0, 0, 0)
 
     def request_ekf_status(self, rate_hz: float = 2.0) -> None:
         self.m.mav.command_long_send(self.ts, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,

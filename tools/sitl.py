@@ -536,6 +536,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.wait("heartbeat", lambda g=g: g.mode is not None, 60.0)
             g.request_ekf_status()
+            g.request_clock()
         for g, v in zip(gcs, ctrl):
             g.upload_mission([ap.mission_latlon(v.target_m, home)])
         for g in gcs:
@@ -602,6 +603,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         "release_t_s": release, "modes": modes, "takeovers": takeovers, "handbacks": handbacks,
         "free_legs": {v.name: free_legs(res, v.name, v.target_m, modes[v.name]) for v in ctrl},
         "texts": {v.name: g.texts[-20:] for v, g in zip(ctrl, gcs)},
+        "companion_lag_s": {v.name: lag_figures(g.companion_lag_s) for v, g in zip(ctrl, gcs)},
     }
     if failed:
         summary["sitl"]["failure"] = failed
@@ -611,16 +613,27 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     return summary
 
 
+def lag_figures(lags_s: Sequence[float]) -> dict | None:
+    """Median, p99 and max of how far (s of autopilot time) a companion's acted-on fix trailed the autopilot's
+    clock, from COLAV_SEP stamps against SYSTEM_TIME at 10 Hz (so within 0.1 s); None without samples."""
+    if not lags_s:
+        return None
+    a = np.asarray(lags_s, float)
+    return {"n": int(a.size), "median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
+            "max_s": float(a.max())}
+
+
 def ardupilot_line(summary: dict, out_dir: Path) -> str:
     a = summary["sitl"]["ardupilot"]
     arr = ", ".join(f"{n} {v['arrival_time_s']:.1f} s" if v.get("arrival_time_s") is not None else f"{n} not arrived"
                     for n, v in summary["vessels"].items() if v["controlled"])
     xte = max((leg["max_xte_m"] for legs in a["free_legs"].values() for leg in legs), default=float("nan"))
     verdict = "PASS" if passed(summary) else "FAIL"
+    lag = ", ".join(f"{v['p99_s']:.2f}" for v in (a.get("companion_lag_s") or {}).values() if v) or "-"
     return (f"{summary['scenario']} on ArduRover ({summary['sitl']['output']}, {summary['sitl']['speedup']:g}x): "
             f"{verdict} min separation {summary['min_separation_m']:.3f} m; arrivals {arr}; max XTE on free legs "
             f"{xte:.2f} m; takeovers {sum(a['takeovers'].values())}, hand-backs {sum(a['handbacks'].values())}; "
-            f"wall {summary['wall_time_s']:.0f} s -> {out_dir / 'summary.json'}"
+            f"wall {summary['wall_time_s']:.0f} s; companion lag p99 {lag} s -> {out_dir / 'summary.json'}"
             + (f" [{summary['sitl']['failure']}]" if summary["sitl"].get("failure") else ""))
 
 

@@ -60,16 +60,13 @@ def test_that_ardurover_alone_sails_the_45_m_leg_in_auto(tmp_path):
     assert 0.3 <= m["mean_speed_mps"] <= 0.45                          # CRUISE_SPEED 0.4
 
 
-@pytest.mark.slow  # not repeatable yet: in clean-clone rehearsals a vessel failed to arrive or the upload timed out
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
-    """Known to overlap discs (measured -2.14 m, craft2 past the static craft3, hull gap +0.86 m): the hull under
-    ArduRover's steering does not follow the emergency velocity closely enough. Everything else is asserted;
-    a disc overlap without hull contact is reported as XFAIL with its figure, hull contact fails."""
-    s = run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True)
-    assert s["min_hull_gap_m"] >= 0.0 and s["collisions"] == 0, s["min_hull_gap_m"]
-    if s["min_separation_m"] < 0.0:
-        pytest.xfail(f"disc separation {s['min_separation_m']:.2f} m < 0 (hull gap {s['min_hull_gap_m']:.2f} m)")
-    check(s, tmp_path, 2, handbacks=True)
+    """With config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for
+    ArduRover's velocity-following error, d_CR 6 m): 3 consecutive passes here at 10x, min separation 0.99,
+    1.45, ... m (README "With real ArduRover SITL"). Before, with the defaults: -2.14 m, -1.25 m, or a boat
+    orbiting its goal in GUIDED."""
+    check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
+          handbacks=True)
 
 
 @pytest.mark.slow
