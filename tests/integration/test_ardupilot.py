@@ -63,7 +63,7 @@ def test_that_ardurover_alone_sails_the_45_m_leg_in_auto(tmp_path):
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
     """With config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for
     ArduRover's velocity-following error, d_CR 6 m): 3 consecutive passes here at 10x, min separation 0.99,
-    1.45, ... m (README "With real ArduRover SITL"). Before, with the defaults: -2.14 m, -1.25 m, or a boat
+    1.45 and 1.47 m (README "With real ArduRover SITL"). Before, with the defaults: -2.14 m, -1.25 m, or a boat
     orbiting its goal in GUIDED."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
