@@ -401,6 +401,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
 ARDUPILOT_MODEL = "cybership2_damped"        # the hull real ArduRover sails (config/ardupilot/README.md)
 ARDUPILOT_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion.toml"
 ARDUPILOT_SETUP_S = 120.0                     # wall: EKF ready, mission, arm, mode, per run
+ARDUPILOT_STALL_S = 60.0                      # wall: simulated time not advancing this long ends the run
 AIS_PORT_BLOCK = range(20100, 20900, 10)      # this tool's NMEA servers (vessel i at P + i)
 
 
@@ -492,7 +493,10 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         if not (port_free(pt.serial0) and port_free(pt.serial1) and udp_port_free(pt.json_udp)):
             raise RuntimeError(f"ArduRover instance -I {pt.instance}: port {pt.serial0}/{pt.serial1}/udp {pt.json_udp} "
                                "is taken (another SITL running?)")
-    wall_limit = ARDUPILOT_SETUP_S + duration / speedup * 3.0 + 30.0
+    # A sped-up SITL only reaches its --speedup when the machine has the CPU (lock-step with sim_bridge): on a
+    # loaded 2-core machine Case 2 ran at 0.5x of real time. So a run is cut when its simulated time stops
+    # advancing (ARDUPILOT_STALL_S), and only past 0.5x of real time overall.
+    wall_limit = ARDUPILOT_SETUP_S + duration * 2.0 + 30.0
     t0 = time.monotonic()
     procs: list[subprocess.Popen] = []
     comps: list[subprocess.Popen] = []
@@ -553,9 +557,15 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             g.wait(start_mode, lambda g=g: g.mode == ap.ROVER_MODES[start_mode], 30.0)
         os.kill(sim.pid, signal.SIGUSR1)   # the scenario's t = 0: traffic starts moving
         all_in_at = None
+        progress = (-1.0, time.monotonic())   # (simulated time, wall clock when it was reached)
         while True:
             reader.read()
             t_sim = reader.rows[-1]["t_s"] if reader.rows else 0.0
+            if t_sim > progress[0]:
+                progress = (t_sim, time.monotonic())
+            elif time.monotonic() - progress[1] > ARDUPILOT_STALL_S:
+                failed = f"simulated time stalled at {t_sim:.1f} s for {ARDUPILOT_STALL_S:g} s of wall clock"
+                break
             for g, v in zip(gcs, ctrl):
                 g.poll()
                 m = names.get(g.mode, str(g.mode))
