@@ -59,17 +59,18 @@ class InstancePorts:
         return 9002 + 10 * self.instance
 
 
-def parm_files(output: str) -> list[Path]:
-    return [PARM_DIR / "boat.parm", PARM_DIR / LAYOUT_PARMS[output]]
+def parm_files(output: str, extra: tuple[Path, ...] = ()) -> list[Path]:
+    """--defaults of one instance: boat.parm, the layout's file, then ``extra`` (later files override)."""
+    return [PARM_DIR / "boat.parm", PARM_DIR / LAYOUT_PARMS[output], *extra]
 
 
 def ardurover_command(binary: Path, instance: int, sysid: int, home: Home, heading_deg: float, speedup: float,
-                      output: str, ais_port: int | None) -> list[str]:
+                      output: str, ais_port: int | None, extra_parms: tuple[Path, ...] = ()) -> list[str]:
     """One SITL instance: JSON physics from sim_bridge, eeprom wiped, our parameter files, AIS on SERIAL5."""
     cmd = [str(binary), "--model", "JSON:127.0.0.1", "--speedup", f"{speedup:g}", "-I", str(instance),
            "--rate", str(PHYSICS_RATE_HZ),
            f"--home={home.lat_deg:.8f},{home.lon_deg:.8f},{home.alt_m:g},{heading_deg % 360.0:g}", "-w",
-           "--sysid", str(sysid), "--defaults", ",".join(str(p) for p in parm_files(output))]
+           "--sysid", str(sysid), "--defaults", ",".join(str(p) for p in parm_files(output, extra_parms))]
     if ais_port is not None:
         cmd.append(f"--serial5=tcpclient:127.0.0.1:{ais_port}")
     return cmd

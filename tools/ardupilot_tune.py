@@ -3,8 +3,8 @@
     python -m tools.ardupilot_tune [--out DIR] [--speedup K] [--ardupilot BIN] [--set NAME=VALUE ...]
 
 Runs config/ardupilot/leg45.toml (one vessel, a 45 m leg, no traffic) through tools.sitl's real-firmware
-driver with no companion: ArduRover alone in AUTO. ``--set`` overrides parameters of the layout file for
-this run only (a copy in the out dir). Prints, from sim_bridge's truth: the largest cross-track error
+driver with no companion: ArduRover alone in AUTO. ``--set`` overrides parameters for this run only
+(OUT/set.parm, loaded after config/ardupilot's files). Prints, from sim_bridge's truth: the largest cross-track error
 from the leg, the closest approach to the waypoint and when it came within WP_RADIUS, the heading
 oscillation (peak-to-peak of heading minus the leg's bearing after the first turn), and the mean speed.
 """
@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -66,6 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--ardupilot", default=None, metavar="BIN")
     p.add_argument("--instance", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a parameter")
+    p.add_argument("--keep-log", action="store_true", help="keep ArduRover's dataflash log (OUT/ardurover-boat.BIN)")
     args = p.parse_args(argv)
     binary = ap.find_binary(args.ardupilot)
     if binary is None:
@@ -73,23 +73,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     layout = ap.PARM_DIR / ap.LAYOUT_PARMS["guided"]
     args.out.mkdir(parents=True, exist_ok=True)
-    backup = None
-    if args.set:
-        backup = args.out / "layout.orig.parm"
-        shutil.copy(layout, backup)
-        text = layout.read_text() + "\n# --set (tools.ardupilot_tune)\n" + "\n".join(
-            " ".join(kv.split("=", 1)) for kv in args.set) + "\n"
-        layout.write_text(text)
-    try:
-        summary = run_ardupilot(LEG, args.out, binary=binary, speedup=args.speedup, companions=False,
-                                first_instance=args.instance, quiet=True)
-    finally:
-        if backup is not None:
-            shutil.copy(backup, layout)
+    extra = []
+    if args.set:   # a file of its own, loaded last: config/ardupilot/ stays as it is (parallel runs are safe)
+        extra.append(args.out.resolve() / "set.parm")
+        extra[0].write_text("".join(" ".join(kv.split("=", 1)) + "\n" for kv in args.set))
+    summary = run_ardupilot(LEG, args.out, binary=binary, speedup=args.speedup, companions=False,
+                            first_instance=args.instance, quiet=True, extra_parms=extra, keep_logs=args.keep_log)
     rows = [json.loads(line) for line in (args.out / "truth.jsonl").read_text().splitlines()[1:]]
     from companion.scenario import load_scenario
     v = load_scenario(LEG).vessel[0]
-    radius = parm_value(layout, "WP_RADIUS") or 0.5
+    radius = next((r for r in (parm_value(f, "WP_RADIUS") for f in [*extra, layout]) if r is not None), 0.5)
     m = leg_metrics(rows, v.position_m, v.target_m, radius)
     m["wall_s"] = summary["wall_time_s"]
     print(json.dumps(m, indent=2))

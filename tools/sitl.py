@@ -458,10 +458,13 @@ def free_legs(res: RunResult, name: str, target_m, modes: Sequence[tuple[float, 
 
 def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: float = 10.0, output: str = "guided",
                   config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
-                  first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True) -> dict:
+                  first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True,
+                  extra_parms: Sequence[Path] = (), keep_logs: bool = False) -> dict:
     """Real ArduRover SITL for every controlled vessel (``-I first_instance + i``), sim_bridge as the JSON
     physics of all of them in one world, traffic as NMEA AIS into each SERIAL5, one companion per vessel
     on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0.
+    ``extra_parms``: parameter files loaded after config/ardupilot's (tuning overrides); ``keep_logs``: copy
+    each instance's dataflash log to ``out_dir/ardurover-<vessel>.BIN`` before its temp dir goes.
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -516,7 +519,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             tmp = tempfile.mkdtemp(prefix=f"usv-colav-ardurover-I{pt.instance}-")
             tmp_dirs.append(tmp)
             cmd = ap.ardurover_command(binary, pt.instance, i + 1, home, v.heading_rad * 180.0 / math.pi, speedup,
-                                       output, ais_port + i)
+                                       output, ais_port + i, tuple(extra_parms))
             rovers.append(spawn(cmd, out_dir / f"ardurover-{v.name}.log", cwd=Path(tmp)))
             procs.append(rovers[-1])
         gcs = [ap.Gcs(pt.serial0, i + 1) for i, pt in enumerate(ports)]
@@ -579,6 +582,11 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.close()
         stop_all([*rovers, *procs[:1]])
+        if keep_logs:
+            for v, tmp in zip(ctrl, tmp_dirs):
+                logs = sorted(Path(tmp).glob("logs/*.BIN"), key=lambda f: f.stat().st_mtime)
+                if logs:
+                    _shutil.copy(logs[-1], out_dir / f"ardurover-{v.name}.BIN")
         for tmp in tmp_dirs:
             _shutil.rmtree(tmp, ignore_errors=True)
     wall = time.monotonic() - t0
@@ -594,7 +602,8 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     handbacks = {n: sum(1 for a, b in itertools.pairwise(ms) if a[1] == "GUIDED" and b[1] == "AUTO") for n, ms in modes.items()}
     summary["sitl"]["ardupilot"] = {
         "binary": str(binary), "instances": [pt.instance for pt in ports], "model": model,
-        "parm_files": [str(p.relative_to(REPO_ROOT)) for p in ap.parm_files(output)],
+        "parm_files": [str(p.relative_to(REPO_ROOT)) if p.is_relative_to(REPO_ROOT) else str(p)
+                       for p in ap.parm_files(output, tuple(extra_parms))],
         "release_t_s": release, "modes": modes, "takeovers": takeovers, "handbacks": handbacks,
         "free_legs": {v.name: free_legs(res, v.name, v.target_m, modes[v.name]) for v in ctrl},
         "texts": {v.name: g.texts[-20:] for v, g in zip(ctrl, gcs)},

@@ -16,7 +16,7 @@ import pytest
 
 from companion.config import CONFIG_DIR
 from tools import ardupilot as ap
-from tools.ardupilot_tune import LEG, leg_metrics
+from tools.ardupilot_tune import LEG, leg_metrics, parm_value
 from tools.sitl import run_ardupilot
 from tools.summary import passed
 
@@ -46,18 +46,25 @@ def check(summary: dict, out: Path, n: int, *, handbacks: bool) -> None:
     assert passed(summary)
 
 
-def test_that_ardurover_alone_sails_the_45_m_leg_in_auto(tmp_path):
-    """The tuning goal of config/ardupilot/rudder_throttle.parm: arrival within WP_RADIUS (1 m); cross-track
-    error measured 1.09 m against the 1 m goal (config/ardupilot/README.md), so 1.25 m is asserted."""
+def test_that_ardurover_alone_sails_the_45_m_leg_in_auto_within_1_m_of_the_line(tmp_path):
+    """Issue 9's goal for config/ardupilot/rudder_throttle.parm, from sim_bridge's truth: cross-track error
+    <= 1 m on the whole leg and arrival within WP_RADIUS, at the cruise speed. Measured (tools.ardupilot_tune,
+    4 runs): max XTE 0.37-0.38 m, arrival at 118 s (closest 0.32-0.34 m), heading swing 23-24 deg peak to
+    peak; before PSC_VEL_D the hull made a limit cycle of 53 deg and 1.09 m, which the swing bound catches."""
     s = run_ardupilot(LEG, tmp_path, binary=BINARY, speedup=SPEEDUP, companions=False, quiet=True)
-    assert "failure" not in s["sitl"]
+    assert "failure" not in s["sitl"], s["sitl"]["failure"]
     rows = [json.loads(line) for line in (tmp_path / "truth.jsonl").read_text().splitlines()[1:]]
     from companion.scenario import load_scenario
     v = load_scenario(LEG).vessel[0]
-    m = leg_metrics(rows, v.position_m, v.target_m, 1.0)
-    assert m["arrival_s"] is not None and m["closest_m"] <= 1.0
-    assert m["max_xte_m"] <= 1.25
-    assert 0.3 <= m["mean_speed_mps"] <= 0.45                          # CRUISE_SPEED 0.4
+    layout = ap.PARM_DIR / ap.LAYOUT_PARMS["guided"]
+    wp_radius = parm_value(layout, "WP_RADIUS")
+    cruise = parm_value(layout, "CRUISE_SPEED")
+    m = leg_metrics(rows, v.position_m, v.target_m, wp_radius)
+    assert m["arrival_s"] is not None and m["closest_m"] <= wp_radius, m
+    assert m["max_xte_m"] <= 1.0, m
+    assert 0.75 * cruise <= m["mean_speed_mps"] <= 1.1 * cruise, m   # start from rest, then CRUISE_SPEED
+    assert m["heading_p2p_deg"] <= 40.0, m
+    assert "Reached waypoint #1" in s["sitl"]["ardupilot"]["texts"]["boat"]   # ArduRover's own arrival, too
 
 
 @pytest.mark.slow  # not repeatable yet: in clean-clone rehearsals a vessel failed to arrive or the upload timed out
