@@ -399,6 +399,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
 ARDUPILOT_MODEL = "cybership2_damped"        # the hull real ArduRover sails (config/ardupilot/README.md)
 ARDUPILOT_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion.toml"
 ARDUPILOT_SETUP_S = 120.0                     # wall: EKF ready, mission, arm, mode, per run
+ARDUPILOT_STALL_S = 60.0                      # wall: simulated time not advancing this long ends the run
 AIS_PORT_BLOCK = range(20100, 20900, 10)      # this tool's NMEA servers (vessel i at P + i)
 
 
@@ -457,13 +458,15 @@ def free_legs(res: RunResult, name: str, target_m, modes: Sequence[tuple[float, 
 def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: float = 10.0, output: str = "guided",
                   config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
                   first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True,
-                  extra_parms: Sequence[Path] = (), record: bool = False) -> dict:
+                  extra_parms: Sequence[Path] = (), record: bool = False, keep_logs: bool = False) -> dict:
     """Real ArduRover SITL for every controlled vessel (``-I first_instance + i``), sim_bridge as the JSON
     physics of all of them in one world, traffic as NMEA AIS into each SERIAL5, one companion per vessel
     on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0 and
     uploads the target as the mission and the scenario's zones as the fence. ``extra_parms``: ArduRover
     parameter files loaded after ours (e.g. config/ardupilot/oa_dijkstra.parm, its own planner).
     ``record``: each companion writes ``<vessel>.rrd`` (what it perceived, on its autopilot's clock).
+    ``keep_logs``: copy each instance's dataflash log to ``out_dir/ardurover-<vessel>.BIN`` before its temp
+    dir goes (tools.ardupilot_tune).
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -492,7 +495,10 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         if not (port_free(pt.serial0) and port_free(pt.serial1) and udp_port_free(pt.json_udp)):
             raise RuntimeError(f"ArduRover instance -I {pt.instance}: port {pt.serial0}/{pt.serial1}/udp {pt.json_udp} "
                                "is taken (another SITL running?)")
-    wall_limit = ARDUPILOT_SETUP_S + duration / speedup * 3.0 + 30.0
+    # A sped-up SITL only reaches its --speedup when the machine has the CPU (lock-step with sim_bridge): on a
+    # loaded 2-core machine Case 2 ran at 0.5x of real time. So a run is cut when its simulated time stops
+    # advancing (ARDUPILOT_STALL_S), and only past 0.5x of real time overall.
+    wall_limit = ARDUPILOT_SETUP_S + duration * 2.0 + 30.0
     t0 = time.monotonic()
     procs: list[subprocess.Popen] = []
     comps: list[subprocess.Popen] = []
@@ -537,6 +543,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.wait("heartbeat", lambda g=g: g.mode is not None, 60.0)
             g.request_ekf_status()
+            g.request_clock()
         for g, v in zip(gcs, ctrl):
             g.upload_mission([ap.mission_latlon(v.target_m, home)])
             if scenario.zones:   # before EKF ready: the companions' first fence download comes after the origin
@@ -555,9 +562,15 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             g.wait(start_mode, lambda g=g: g.mode == ap.ROVER_MODES[start_mode], 30.0)
         os.kill(sim.pid, signal.SIGUSR1)   # the scenario's t = 0: traffic starts moving
         all_in_at = None
+        progress = (-1.0, time.monotonic())   # (simulated time, wall clock when it was reached)
         while True:
             reader.read()
             t_sim = reader.rows[-1]["t_s"] if reader.rows else 0.0
+            if t_sim > progress[0]:
+                progress = (t_sim, time.monotonic())
+            elif time.monotonic() - progress[1] > ARDUPILOT_STALL_S:
+                failed = f"simulated time stalled at {t_sim:.1f} s for {ARDUPILOT_STALL_S:g} s of wall clock"
+                break
             for g, v in zip(gcs, ctrl):
                 g.poll()
                 m = names.get(g.mode, str(g.mode))
@@ -586,6 +599,11 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.close()
         stop_all([*rovers, *procs[:1]])
+        if keep_logs:
+            for v, tmp in zip(ctrl, tmp_dirs):
+                logs = sorted(Path(tmp).glob("logs/*.BIN"), key=lambda f: f.stat().st_mtime)
+                if logs:
+                    _shutil.copy(logs[-1], out_dir / f"ardurover-{v.name}.BIN")
         for tmp in tmp_dirs:
             _shutil.rmtree(tmp, ignore_errors=True)
     wall = time.monotonic() - t0
@@ -601,10 +619,12 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     handbacks = {n: sum(1 for a, b in itertools.pairwise(ms) if a[1] == "GUIDED" and b[1] == "AUTO") for n, ms in modes.items()}
     summary["sitl"]["ardupilot"] = {
         "binary": str(binary), "instances": [pt.instance for pt in ports], "model": model,
-        "parm_files": [str(p.relative_to(REPO_ROOT)) for p in ap.parm_files(output)],
+        "parm_files": [str(p.relative_to(REPO_ROOT)) if p.is_relative_to(REPO_ROOT) else str(p)
+                       for p in [*ap.parm_files(output), *extra_parms]],
         "release_t_s": release, "modes": modes, "takeovers": takeovers, "handbacks": handbacks,
         "free_legs": {v.name: free_legs(res, v.name, v.target_m, modes[v.name]) for v in ctrl},
         "texts": {v.name: g.texts[-20:] for v, g in zip(ctrl, gcs)},
+        "companion_lag_s": {v.name: lag_figures(g.companion_lag_s) for v, g in zip(ctrl, gcs)},
         "fence": fence_readback,
     }
     if failed:
@@ -613,6 +633,16 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     if not quiet:
         print(ardupilot_line(summary, out_dir))
     return summary
+
+
+def lag_figures(lags_s: Sequence[float]) -> dict | None:
+    """Median, p99 and max of how far (s of autopilot time) a companion's acted-on fix trailed the autopilot's
+    clock, from COLAV_SEP stamps against SYSTEM_TIME at 10 Hz (so within 0.1 s); None without samples."""
+    if not lags_s:
+        return None
+    a = np.asarray(lags_s, float)
+    return {"n": int(a.size), "median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
+            "max_s": float(a.max())}
 
 
 def upload_fence_checked(gcs, zones, home) -> dict:
@@ -641,10 +671,11 @@ def ardupilot_line(summary: dict, out_dir: Path) -> str:
                     for n, v in summary["vessels"].items() if v["controlled"])
     xte = max((leg["max_xte_m"] for legs in a["free_legs"].values() for leg in legs), default=float("nan"))
     verdict = "PASS" if passed(summary) else "FAIL"
+    lag = ", ".join(f"{v['p99_s']:.2f}" for v in (a.get("companion_lag_s") or {}).values() if v) or "-"
     return (f"{summary['scenario']} on ArduRover ({summary['sitl']['output']}, {summary['sitl']['speedup']:g}x): "
             f"{verdict} min separation {summary['min_separation_m']:.3f} m; arrivals {arr}; max XTE on free legs "
             f"{xte:.2f} m; takeovers {sum(a['takeovers'].values())}, hand-backs {sum(a['handbacks'].values())}; "
-            f"wall {summary['wall_time_s']:.0f} s -> {out_dir / 'summary.json'}"
+            f"wall {summary['wall_time_s']:.0f} s; companion lag p99 {lag} s -> {out_dir / 'summary.json'}"
             + (f" [{summary['sitl']['failure']}]" if summary["sitl"].get("failure") else ""))
 
 
