@@ -71,6 +71,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--arrival-radius-m", type=float, default=0.5,
                    help="a recorded arrival event when a controlled vessel is this close to its target")
     p.add_argument("--ekf-ready-s", type=float, default=3.0, help="simulated time until the EKF uses GPS")
+    p.add_argument("--signing-key", type=Path, default=None,
+                   help="MAVLink 2 signing key file (as the companion's; chmod 600): sign all, refuse unsigned")
+    p.add_argument("--allow-unsigned", action="store_true", help="with a key, accept unsigned frames too (counted)")
     p.add_argument("--hold-until-commanded", action="store_true",
                    help="hold every ship at its initial state until every controlled vessel is armed and commanded")
     a = p.parse_args(argv)
@@ -109,7 +112,8 @@ class Bridge:
                                         target_ned_m=tuple(v.target_m), home=self.home,
                                         ekf_ready_s=args.ekf_ready_s)
             ep = Endpoint(v.name, params, "127.0.0.1", args.base_port + 10 * i,
-                          fence=fence_from_zones(scenario.zones, self.home))   # the zones as its fence
+                          fence=fence_from_zones(scenario.zones, self.home),   # the zones as its fence
+                          signing_key=getattr(args, "signing_key_bytes", None), allow_unsigned=args.allow_unsigned)
             ep.on_client_change = self._client_change(ep)
             self.sel.register(ep.listen, selectors.EVENT_READ, (ep, None))
             self.endpoints.append(ep)
@@ -285,7 +289,10 @@ def main(argv: list[str] | None = None) -> int:
         check_port(args.base_port, "--base-port")
         check_writable(args.truth, "--truth")
         check_writable(args.record, "--record")
-    except BAD_INPUT as exc:
+        if args.signing_key is not None:
+            from companion.link.signing import load_key
+            args.signing_key_bytes = load_key(args.signing_key)
+    except (*BAD_INPUT, ValueError) as exc:   # ValueError: KeyFileError (unreadable, empty, readable by others)
         return report_bad_input(PROG, exc)
     try:
         bridge = Bridge(scenario, args)
@@ -308,6 +315,11 @@ def main(argv: list[str] | None = None) -> int:
     cpu = time.process_time() - cpu0
     t = bridge.world.t_s
     for ep in bridge.endpoints:
+        if ep.signing_key is not None:
+            sg = ep.signing
+            print(f"sim_bridge: {ep.name}: signing: {sg.good} good, {sg.bad_signature} bad signature, "
+                  f"{sg.replayed} replayed, {sg.unsigned} unsigned refused, {sg.unsigned_accepted} unsigned accepted",
+                  flush=True)
         if ep.errors:
             failed = ", ".join(f"{k} x{n}" for k, n in sorted(ep.errors.items()))
             print(f"sim_bridge: {ep.name}: messages that failed in handling: {failed}", flush=True)

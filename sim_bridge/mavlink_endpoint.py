@@ -8,6 +8,11 @@ MAVLink channel (sequence numbers, SET_MESSAGE_INTERVAL rates), like a serial po
 ArduPilot. Bytes that do not parse are dropped; a client that errors or stops reading
 (more than ``MAX_BACKLOG`` bytes queued) is disconnected; the bridge never stops for it.
 
+Signing (``signing_key``, the companion's semantics: companion/link/signing.py): everything sent is
+signed, and a received frame that is unsigned, wrongly signed or replayed is dropped before it is
+handled (``allow_unsigned`` lets unsigned ones in, never wrongly signed ones); the endpoint counts
+them by reason in :attr:`Endpoint.signing` (summed over its clients).
+
 Units of the telemetry are those of the captures (see tests/unit/sim_bridge/test_autopilot.py):
 degE7, mm, cm/s and cdeg in GLOBAL_POSITION_INT, m and m/s in LOCAL_POSITION_NED (origin
 = home), rad in ATTITUDE, us in SERVO_OUTPUT_RAW, m/s, deg and % in VFR_HUD.
@@ -30,6 +35,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from companion.geodesy import geodetic_to_ned, ned_to_geodetic  # noqa: E402
 from companion.geometry import wrap_pi  # noqa: E402
 from companion.link.fence import MISSION_TYPE_FENCE, FenceItem  # noqa: E402
+from companion.link.signing import SignedMAVLink, SigningCounters, timestamp_now  # noqa: E402
 from sim_bridge import autopilot as ap  # noqa: E402
 from sim_bridge.traffic import AisReport  # noqa: E402
 
@@ -101,10 +107,12 @@ class ShipView:
 class Client:
     """One TCP connection: its parser, its encoders (one per source system id) and its stream schedule."""
 
-    def __init__(self, sock: socket.socket, sysid: int):
+    def __init__(self, sock: socket.socket, sysid: int, signing_key: bytes | None = None,
+                 allow_unsigned: bool = False, signing_counters: SigningCounters | None = None):
         self.sock = sock
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
+        self.signing_key, self.allow_unsigned = signing_key, allow_unsigned
+        self.signing_counters = signing_counters if signing_counters is not None else SigningCounters()
+        self.new_parser()
         self._encoders: dict[int, mavlink.MAVLink] = {}
         self.sysid = sysid
         self.out = bytearray()
@@ -113,10 +121,24 @@ class Client:
         self.ais_pending: dict[int, AisReport] = {}
         self.closed = False
 
+    def new_parser(self) -> None:
+        """A fresh parser (also after pymavlink raised on garbage); with a key it checks signatures."""
+        if self.signing_key is None:
+            self.parser = mavlink.MAVLink(None)
+        else:
+            self.parser = SignedMAVLink(None)
+            self.parser.setup(self.signing_key, allow_unsigned=self.allow_unsigned)
+            self.parser.signing_counters = self.signing_counters    # the endpoint's totals
+        self.parser.robust_parsing = True
+
     def encoder(self, sysid: int) -> mavlink.MAVLink:
         enc = self._encoders.get(sysid)
         if enc is None:
             enc = self._encoders[sysid] = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+            if self.signing_key is not None:      # each source system its own signed stream
+                enc.signing.secret_key = self.signing_key
+                enc.signing.timestamp = timestamp_now()
+                enc.signing.sign_outgoing = True
         return enc
 
     def send(self, msg, sysid: int | None = None) -> None:
@@ -167,8 +189,10 @@ class Endpoint:
     """
 
     def __init__(self, name: str, params: ap.AutopilotParams, host: str, port: int,
-                 fence: Sequence[FenceItem] = ()):
+                 fence: Sequence[FenceItem] = (), signing_key: bytes | None = None, allow_unsigned: bool = False):
         self.name = name
+        self.signing_key, self.allow_unsigned = signing_key, allow_unsigned
+        self.signing = SigningCounters()          # refused / accepted frames of all clients (with a key)
         self.params = params
         self.state = ap.AutopilotState()
         self.listen = socket.create_server((host, port))
@@ -201,7 +225,7 @@ class Endpoint:
             return None
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        c = Client(sock, self.sysid)
+        c = Client(sock, self.sysid, self.signing_key, self.allow_unsigned, self.signing)
         self.clients.append(c)
         if self._view is not None:
             self._send_heartbeat(c)
@@ -224,8 +248,7 @@ class Endpoint:
             msgs = c.parser.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises on some malformed input even when robust
             self._count_error("parser", exc)
-            c.parser = mavlink.MAVLink(None)
-            c.parser.robust_parsing = True
+            c.new_parser()
             return
         for m in msgs:
             try:

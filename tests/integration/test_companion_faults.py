@@ -362,6 +362,7 @@ def test_that_a_mission_changed_in_the_middle_of_an_encounter_is_taken_and_avoid
     assert not [c for c in st["mode_changes"] if c[1] == "free"]   # avoidance went on throughout
 
 
+@pytest.mark.slow   # ~20 s wall here (40 s of autopilot time at 4x): over the default suite's budget
 def test_that_an_ais_feed_that_stops_ages_the_track_grows_its_disc_then_drops_it_and_says_so(tmp_path):
     # Expected: while silent the contact's prediction goes on and its disc grows with the uncertainty
     # (COLAV_SEP, the least disc separation, falls for a contact that does not move); after
