@@ -480,7 +480,9 @@ def main_world(argv: list[str]) -> int:
             server = ais_nmea.AisTcpServer("127.0.0.1", args.ais_port + i)
             publishers.append(AisPublisher(server, traffic_mmsis(scenario, own=name), home, args.ais_period))
             publishers[-1].update(lock.world)
-    truth = open(args.truth, "w", buffering=1 << 16) if args.truth else None
+    # Line-buffered: tools.sitl reads the truth as it grows to see arrivals and the scenario's end (a 64 kB
+    # buffer held ~65 simulated seconds of a one-vessel run back); 10 lines a simulated second cost nothing.
+    truth = open(args.truth, "w", buffering=1) if args.truth else None
     next_truth = [0.0]
 
     def on_step(world: WorldState) -> None:

@@ -33,7 +33,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -457,7 +457,8 @@ def free_legs(res: RunResult, name: str, target_m, modes: Sequence[tuple[float, 
 def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: float = 10.0, output: str = "guided",
                   config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
                   first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True,
-                  extra_parms: Sequence[Path] = (), record: bool = False, keep_logs: bool = False) -> dict:
+                  extra_parms: Sequence[Path] = (), record: bool = False, keep_logs: bool = False,
+                  start_mode: str | None = None, on_step: Callable[[float], None] | None = None) -> dict:
     """Real ArduRover SITL for every controlled vessel (``-I first_instance + i``), sim_bridge as the JSON
     physics of all of them in one world, traffic as NMEA AIS into each SERIAL5, one companion per vessel
     on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0 and
@@ -465,7 +466,9 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     parameter files loaded after ours (e.g. config/ardupilot/oa_dijkstra.parm, its own planner).
     ``record``: each companion writes ``<vessel>.rrd`` (what it perceived, on its autopilot's clock).
     ``keep_logs``: copy each instance's dataflash log to ``out_dir/ardurover-<vessel>.BIN`` before its temp
-    dir goes (tools.ardupilot_tune).
+    dir goes (tools.ardupilot_tune). ``start_mode`` (default AUTO, MANUAL for actuators) and ``on_step(t_s)``,
+    called about every 0.1 s of simulated time from the release on: a bench that commands the autopilot itself
+    (tools.ardupilot_guided sends GUIDED velocity targets).
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -550,22 +553,25 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             g.arm()
         for g in gcs:
             g.wait("armed", lambda g=g: g.armed, 30.0)
-        start_mode = "AUTO" if output == "guided" else "MANUAL"
+        start_mode = start_mode or ("AUTO" if output == "guided" else "MANUAL")
         for g in gcs:
             g.set_mode(start_mode)
         for g in gcs:
             g.wait(start_mode, lambda g=g: g.mode == ap.ROVER_MODES[start_mode], 30.0)
         os.kill(sim.pid, signal.SIGUSR1)   # the scenario's t = 0: traffic starts moving
         all_in_at = None
+        arr: dict[str, float] = {}
         while True:
-            reader.read()
+            for name, t_in in arrivals(scenario, reader.read(), settings.guidance.arrival_radius_m).items():
+                arr.setdefault(name, t_in)
             t_sim = reader.rows[-1]["t_s"] if reader.rows else 0.0
+            if on_step is not None:
+                on_step(t_sim)
             for g, v in zip(gcs, ctrl):
                 g.poll()
                 m = names.get(g.mode, str(g.mode))
                 if not modes[v.name] or modes[v.name][-1][1] != m:
                     modes[v.name].append((t_sim, m))
-            arr = arrivals(scenario, reader.rows, settings.guidance.arrival_radius_m)
             if all_in_at is None and len(arr) == len(ctrl):
                 all_in_at = max(arr.values())
             if all_in_at is not None and t_sim - all_in_at >= SETTLE_AFTER_ARRIVAL_S:
@@ -580,7 +586,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             if time.monotonic() - t0 > wall_limit:
                 failed = f"wall-clock limit {wall_limit:.0f} s reached at simulated {t_sim:.1f} s"
                 break
-            time.sleep(0.05)
+            time.sleep(0.05 if on_step is None else 0.1 / speedup)
     except RuntimeError as exc:
         failed = str(exc)
     finally:
