@@ -9,7 +9,7 @@ MAVLink node (companion/node/). Nothing here knows where its inputs came from.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -120,18 +120,24 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     """Mode (with hysteresis), U, the rule layer's U' and the obstacles in range."""
     g = params.settings.guidance
     pos = eta[:2]
-    in_range, nid, d = [], None, math.inf
-    for ob in obstacles:  # one pass: range filter and nearest, each separation computed once
-        sep = disc_separation_m(pos, params.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m)
-        if sep <= g.sensing_range_m:
-            in_range.append(ob)
-            if sep < d:
-                nid, d = ob.ident, sep
+    many = len(obstacles) >= VECTOR_MIN_CONTACTS
+    if many:
+        in_range, nid, d = _in_range_many(params, pos, obstacles)
+    else:
+        in_range, nid, d = [], None, math.inf
+        for ob in obstacles:  # one pass: range filter and nearest, each separation computed once
+            sep = disc_separation_m(pos, params.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m)
+            if sep <= g.sensing_range_m:
+                in_range.append(ob)
+                if sep < d:
+                    nid, d = ob.ident, sep
     dist_target = math.hypot(goal_ned_m[0] - pos[0], goal_ned_m[1] - pos[1])
     U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
     risk = g.trigger == "risk"
     ttc = math.inf
-    if risk:
+    if risk and many and in_range:
+        ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), in_range)
+    elif risk:
         for ob in in_range:
             radii = params.disc_radius_m + ob.disc_radius_m
             ttc = min(ttc, time_to_contact_s(pos, vel_ned_mps, ob.pos_ned_m, ob.vel_ned_mps, radii),
@@ -151,6 +157,59 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                                      slacken_for_port_crossers=g.method == "velocity_obstacle")
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
     return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc)
+
+
+# From this many contacts on, the per-contact loops of a step run over numpy arrays. Same results: the
+# arithmetic is the scalar code's, operation for operation; only hypot may round 1 ulp apart between
+# numpy and math, so every decision taken on a hypot (in range, nearest) is re-taken by the scalar
+# code wherever the array value lies within _TIE of the threshold.
+VECTOR_MIN_CONTACTS = 12
+_TIE = 1e-9
+
+
+def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obstacle]):
+    """(in range, nearest ident, its separation) as the scalar loop of plan_velocity gives them."""
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    R = np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    sep = np.hypot(pos[0] - P[:, 0], pos[1] - P[:, 1]) - (params.disc_radius_m + R)
+    rng = params.settings.guidance.sensing_range_m
+    tie = _TIE * max(1.0, abs(rng))
+    inside = sep <= rng - tie
+    for i in np.flatnonzero(np.abs(sep - rng) < tie):  # at the range edge: the scalar separation decides
+        inside[i] = disc_separation_m(pos, params.disc_radius_m, obstacles[i].pos_ned_m,
+                                      obstacles[i].disc_radius_m) <= rng
+    idx = np.flatnonzero(inside)
+    if not len(idx):
+        return [], None, math.inf
+    in_range = [obstacles[i] for i in idx]
+    low = sep[idx].min()
+    nid, d = None, math.inf
+    for i in idx[sep[idx] <= low + _TIE * max(1.0, abs(low))]:  # every candidate for the least, in list order
+        s_i = disc_separation_m(pos, params.disc_radius_m, obstacles[i].pos_ned_m, obstacles[i].disc_radius_m)
+        if s_i < d:
+            nid, d = obstacles[i].ident, s_i
+    return in_range, nid, d
+
+
+def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, obstacles: Sequence[Obstacle]) -> float:
+    """min over obstacles and own velocities of risk.time_to_contact_s, on arrays (same operations)."""
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
+    radius = params.disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    px, py = P[:, 0] - pos[0], P[:, 1] - pos[1]
+    c = px * px + py * py - radius * radius
+    best = math.inf
+    if np.any(c <= 0.0):
+        return 0.0
+    for v in own_vels:
+        vx, vy = Vj[:, 0] - v[0], Vj[:, 1] - v[1]
+        a = vx * vx + vy * vy
+        b = px * vx + py * vy
+        disc = b * b - a * c
+        ok = (a >= 1e-12) & (b < 0.0) & (disc >= 0.0)
+        if np.any(ok):
+            best = min(best, float(((-b[ok] - np.sqrt(disc[ok])) / a[ok]).min()))
+    return best
 
 
 def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np.ndarray,
@@ -184,8 +243,10 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     else:
         V = plan.desired_vel_ned_mps
     messages = tuple(unavoidable_text(ob, g.max_speed_mps, eta[:2], V) for ob in plan.obstacles
-                     if ob.ident in unavoidable and ob.ident not in memory.announced)
-    announced = frozenset(unavoidable) | (memory.announced & {ob.ident for ob in plan.obstacles})
+                     if ob.ident in unavoidable and ob.ident not in memory.announced) if unavoidable else ()
+    announced = frozenset(unavoidable)
+    if memory.announced:
+        announced |= memory.announced & {ob.ident for ob in plan.obstacles}
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
     eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
@@ -195,8 +256,7 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
-    return out, replace(memory, mode=plan.mode, azimuth_rad=alloc.azimuth_rad, colregs=plan.colregs_memory,
-                        sides=sides, announced=announced)
+    return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced)
 
 
 def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,
@@ -218,16 +278,23 @@ def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,
         return "starboard", False, "17(a)(ii)/(c), 8(e): give-way vessel not acting, slacken and let it pass ahead"
     if base == "overtaking":
         return None, False, "13: overtaking, keep out of the way"
-    return None, False, "2(b)/8: no role, nearer cone edge"
+    return None, False, _NO_ROLE_RULE
+
+
+_NO_ROLE_RULE = "2(b)/8: no role, nearer cone edge"
 
 
 def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, heading_rad: float):
     """The velocity-obstacle QP with the rules' sides; (result, rules, unavoidable, latched sides)."""
     g = params.settings.guidance
     asked, radial, rules, cost = {}, set(), {}, {}
+    contacts = plan.colregs_memory.contacts
     for ob in plan.obstacles:
-        side, stand_on, rule = _rule_side(plan.roles.get(ob.ident, "none"), plan.colregs_memory.contacts.get(ob.ident),
-                                          ob, g.max_speed_mps)
+        contact = contacts.get(ob.ident)
+        if contact is None:  # no role held (most contacts when there are many): what _rule_side gives then
+            asked[ob.ident], rules[ob.ident] = memory.sides.get(ob.ident), _NO_ROLE_RULE
+            continue
+        side, stand_on, rule = _rule_side(plan.roles.get(ob.ident, "none"), contact, ob, g.max_speed_mps)
         if side is not None and abs(colregs.relative_bearing_rad(pos, heading_rad, ob.pos_ned_m)) > math.pi / 2:
             side, rule = None, rule + " (contact abaft the beam: nearer edge)"
         if stand_on:
@@ -247,7 +314,8 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         rules[ident] = "2(b): no safe velocity, largest CPA"
     held = set(plan.colregs_memory.contacts)
     sides = {i: sd for i, sd in cone.sides.items() if i in held or asked.get(i) is not None or i in memory.sides}
-    sides = {i: sd for i, sd in sides.items() if i in {ob.ident for ob in plan.obstacles}}
+    present = {ob.ident for ob in plan.obstacles}
+    sides = {i: sd for i, sd in sides.items() if i in present}
     return cone.result, rules, cone.unavoidable, sides
 
 

@@ -237,6 +237,53 @@ def min_separation_within_m(own_pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, 
     return math.hypot(rx + vx * t, ry + vy * t) - radii_m
 
 
+VECTOR_MIN_CONTACTS = 12       # from this many contacts on, avoid_cones screens out redundant ones on arrays
+_OCT_VERTEX = 1.0 / math.cos(math.pi / 8.0)   # the speed octagon's vertices lie at v_max times this
+_REDUNDANT_SLACK_MPS = 1e-6    # a screened-out row holds with this much to spare everywhere in the octagon
+
+
+def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
+                      obstacles: Sequence[Obstacle], *, radial: frozenset[str], horizon_s: float, margin_m: float,
+                      max_speed_mps: float) -> np.ndarray:
+    """Mask (k,) of the contacts :func:`avoid_cones` may leave out: exactly the same answer without them.
+
+    A contact is left out only if its :func:`cone_row` is, for certain, the cut-off half-plane
+    n . V >= lo (the branch ``dot1 < 0 and dot1^2 > R^2 |c|^2``, not ``inside``, centres apart) and
+    every V of the speed octagon satisfies it with _REDUNDANT_SLACK_MPS to spare:
+    min over the octagon of n . V >= -v_max / cos(pi/8) (|n| = 1, the octagon inside the circle
+    through its vertices), so ``-v_max / cos(pi/8) >= lo + slack`` suffices. Then (1) the QP's feasible
+    set is the same with or without the row, hence the same unique optimum and the same feasibility;
+    (2) the row is not active (its slack exceeds the 1e-7 the active count uses, the solver's primal
+    tolerance being 1e-9); (3) it has no side and is no threat, so it is never one of the biting
+    choices, never in the sides kept, and never among the threats of the max-CPA fallback (which
+    falls back to every contact, these included, as before). Physically: at any speed we can reach,
+    the range to that contact cannot close to its disc within the horizon. The branch tests are the
+    same float operations as cone_row's; the one hypot (centres apart) is screened _TIE_MPS wide.
+    """
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
+    R = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float) + margin_m
+    px, py = P[:, 0] - own_pos_ned_m[0], P[:, 1] - own_pos_ned_m[1]
+    dist = np.hypot(px, py)
+    wx, wy = desired_vel_ned_mps[0] - Vj[:, 0], desired_vel_ned_mps[1] - Vj[:, 1]
+    cx, cy = wx - px / horizon_s, wy - py / horizon_s
+    dot1 = cx * px + cy * py
+    cc = cx * cx + cy * cy
+    cutoff = (dot1 < 0.0) & (dot1 * dot1 > R * R * cc) & (dist > R + 1e-9 + _TIE_MPS * np.maximum(1.0, dist))
+    cutoff &= cc >= (R / horizon_s) ** 2 * (1.0 + 1e-12) + 1e-300   # not inside (and |c| > 1e-12)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.sqrt(cc)
+        nx, ny = cx / n, cy / n
+        lo = nx * Vj[:, 0] + ny * Vj[:, 1] + (nx * (px + R * nx) + ny * (py + R * ny)) / horizon_s
+    far = cutoff & (-max_speed_mps * _OCT_VERTEX * (1.0 + 1e-12) >= lo + _REDUNDANT_SLACK_MPS)
+    if radial:
+        far &= np.array([ob.ident not in radial for ob in obstacles])
+    return far
+
+
+_TIE_MPS = 1e-9
+
+
 MAX_SIDE_CHOICES = 3            # 3^3 QPs of two variables at most
 DEFAULT_DEPARTURE_COST = 0.01   # (m/s)^2: hysteresis of a latched edge (0.1 m/s of |V - U'|)
 RULE_DEPARTURE_COST = 0.04      # (m/s)^2: leaving the rules' side (0.2 m/s of |V - U'|)
@@ -290,6 +337,12 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     """
     U = np.asarray(desired_vel_ned_mps, float)
     departure_cost = departure_cost or {}
+    everyone = obstacles
+    if len(obstacles) >= VECTOR_MIN_CONTACTS:
+        far = redundant_cutoffs(U, own_pos_ned_m, own_disc_radius_m, obstacles, radial=radial, horizon_s=horizon_s,
+                                margin_m=margin_m, max_speed_mps=max_speed_mps)
+        if far.any():
+            obstacles = [ob for ob, f in zip(obstacles, far) if not f]
     rows: list[ConeRow] = []
     for ob in obstacles:
         if ob.ident in radial:
@@ -299,18 +352,30 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
             rows.append(cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, horizon_s=horizon_s, margin_m=margin_m,
                                  h_s=h_s, side=sides.get(ob.ident)))
     spent = 0.0
+    k = len(rows)
+    # A, lo, hi built once; each choice of edges below overwrites only its biting rows
+    A_base, lo_base, hi_base = np.empty((k + 8, 2)), np.empty(k + 8), np.empty(k + 8)
+    for i, r in enumerate(rows):
+        A_base[i] = r.a
+        lo_base[i] = r.lo
+    A_base[k:], lo_base[k:] = _OCT, -np.inf
+    hi_base[:k], hi_base[k:] = np.inf, max_speed_mps
+    g = -2.0 * U
 
-    def solve(rs: list[ConeRow]):
+    def solve(changed: dict[int, ConeRow]):
         nonlocal spent
-        A_obs = np.array([r.a for r in rs]).reshape(-1, 2)
-        lo_obs = np.array([r.lo for r in rs])
-        A = np.vstack([A_obs, _OCT])
-        lo = np.concatenate([lo_obs, np.full(8, -np.inf)])
-        hi = np.concatenate([np.full(len(rs), np.inf), np.full(8, max_speed_mps)])
-        res = solve_qp(2.0 * np.eye(2), -2.0 * U, A, lo, hi, backend=backend)
+        A, lo = A_base, lo_base
+        if changed:
+            A, lo = A_base.copy(), lo_base.copy()
+            for i, r in changed.items():
+                A[i] = r.a
+                lo[i] = r.lo
+        res = solve_qp(_H.copy(), g, A, lo, hi_base, backend=backend)
         spent += res.solve_us
-        active = int(np.sum(A_obs @ res.x - lo_obs < 1e-7)) if (res.ok and len(rs)) else 0
-        return res, active
+        return res, A, lo
+
+    def active_rows(res, A, lo) -> int:
+        return int(np.sum(A[:k] @ res.x - lo[:k] < 1e-7)) if (res.ok and k) else 0
 
     # Every contact that bites (at most MAX_SIDE_CHOICES, in list order) offers its other half-
     # planes too: the other leg, or both legs where the cut-off disc was nearer. The least cost
@@ -328,34 +393,56 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                               else 0.0)
                              for lg in legs if lg.side is not None and lg.side != r.side]
         options.append(opts)
+    # A choice is skipped (not solved) only where it provably cannot win: its cost is cost0 + ||V - U'||^2,
+    # and ||V - U'||^2 is at least the squared distance from U' to each of its half-planes (V lies in all
+    # of them, to the solver's primal tolerance 1e-9: the distance is taken 1e-8 short of the plane).
+    many = any(len(o) > 1 for o in options)
+    if many:
+        viol = lo_base[:k] - A_base[:k] @ U - 1e-8
+        floor2 = np.where(viol > 0.0, viol * viol / np.einsum("ij,ij->i", A_base[:k], A_base[:k]), 0.0)
+        floor2[biting] = 0.0
+        rest_floor2 = float(floor2.max(initial=0.0))
+
+    def row_floor2(r: ConeRow) -> float:
+        v = r.lo - (r.a[0] * U[0] + r.a[1] * U[1]) - 1e-8
+        return v * v / (r.a[0] * r.a[0] + r.a[1] * r.a[1]) if v > 0.0 else 0.0
+
     best = None
     for combo in itertools.product(*options):
-        t_rows = list(rows)
         cost0 = 0.0
-        for i, (row, c) in zip(biting, combo):
-            t_rows[i] = row
+        for _row, c in combo:
             cost0 += c
-        res_t, act_t = solve(t_rows)
+        if best is not None and (cost0 >= best[0] - 1e-12 or cost0 + max(
+                rest_floor2, max(row_floor2(row) for row, _c in combo)) >= best[0] - 1e-12):
+            continue
+        changed = {i: row for i, (row, _c) in zip(biting, combo) if row is not rows[i]}
+        res_t, A_t, lo_t = solve(changed)
         if not res_t.ok:
             continue
-        cost = float(np.sum((res_t.x - U) ** 2)) + cost0
+        dn, de = res_t.x[0] - U[0], res_t.x[1] - U[1]
+        cost = float(dn * dn + de * de) + cost0
         if best is None or cost < best[0] - 1e-12:
-            best = (cost, res_t, act_t, t_rows)
+            best = (cost, res_t, A_t, lo_t, changed)
     departed: tuple[str, ...] = ()
     if best is not None:
-        _, res, active, t_rows = best
+        _, res, A_t, lo_t, changed = best
+        active = active_rows(res, A_t, lo_t)
+        t_rows = list(rows)
+        for i, row in changed.items():
+            t_rows[i] = row
         departed = tuple(a.ident for a, b in zip(rows, t_rows)
                          if a is not b and sides.get(a.ident) is not None and b.side != sides.get(a.ident))
         rows = t_rows
     else:
-        res, active = solve(rows)
+        res, A_t, lo_t = solve({})
+        active = active_rows(res, A_t, lo_t)
     sides_kept = {r.ident: r.side for r in rows if r.side is not None}
     if res.ok:
         return ConeAvoidance(AvoidanceResult(res.x, res.status, False, active, spent), sides_kept, departed, ())
     threats = [ob for ob, r in zip(obstacles, rows) if r.threat or ob.ident in radial]
-    V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, threats or list(obstacles),
+    V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, threats or list(everyone),
                               max_speed_mps=max_speed_mps, horizon_s=horizon_s)
-    worst = [ob.ident for ob in (threats or obstacles)
+    worst = [ob.ident for ob in (threats or everyone)
              if min_separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
-    return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(rows), spent, max(0.0, -sep)),
+    return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(everyone), spent, max(0.0, -sep)),
                          sides_kept, departed, tuple(worst))

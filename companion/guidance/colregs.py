@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal
 
+import numba
 import numpy as np
 
 from companion.config import spec
@@ -192,7 +193,21 @@ def _alteration_rad(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, 
     lo, hi, step = (math.radians(a) for a in (settings.min_alteration_deg, settings.max_alteration_deg,
                                               settings.alteration_step_deg))
     n = int(math.floor((hi - lo) / step + 1e-9))
+    angle, decided = _alteration_search(
+        float(desired_vel_ned_mps[0]), float(desired_vel_ned_mps[1]), float(own_pos_ned_m[0]), float(own_pos_ned_m[1]),
+        float(other_pos_ned_m[0]), float(other_pos_ned_m[1]), float(other_vel_ned_mps[0]),
+        float(other_vel_ned_mps[1]), float(radii_sum_m), side, pass_astern, lo, hi, step, n,
+        float(settings.risk_tcpa_s), float(settings.risk_clearance_m), _REFINE_ITERATIONS)
+    if decided:
+        return angle
+    return _alteration_rad_python(settings, desired_vel_ned_mps, own_pos_ned_m, other_pos_ned_m, other_vel_ned_mps,
+                                  radii_sum_m, side, pass_astern, lo, hi, step, n)
 
+
+def _alteration_rad_python(settings, desired_vel_ned_mps, own_pos_ned_m, other_pos_ned_m, other_vel_ned_mps,
+                           radii_sum_m, side, pass_astern, lo, hi, step, n) -> float:
+    """The search of :func:`_alteration_rad` in Python over :func:`_clears` (its definition; the
+    compiled twin :func:`_alteration_search` hands over to it at a clearance tie)."""
     dx, dy = float(desired_vel_ned_mps[0]), float(desired_vel_ned_mps[1])
     # as plain-float pairs once: the search below evaluates the CPA some 20 times
     own = (float(own_pos_ned_m[0]), float(own_pos_ned_m[1]))
@@ -220,6 +235,66 @@ def _alteration_rad(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, 
 
 
 _REFINE_ITERATIONS = 6  # 5 deg / 2^6 = 0.08 deg
+_TIE_M = 1e-9  # a CPA clearance this close to risk_clearance_m is decided in Python (hypot may differ by 1 ulp)
+
+
+@numba.njit(cache=True)
+def _alteration_search(dx, dy, own_n, own_e, oth_n, oth_e, ovx, ovy, radii, side, pass_astern, lo, hi, step, n,
+                       risk_tcpa_s, risk_clearance_m, refine):  # pragma: no cover (compiled)
+    """:func:`_alteration_rad_python` compiled, the same float operations on the same grid:
+    (signed angle rad, decided). Not decided when a CPA clearance came within _TIE_M of
+    risk_clearance_m, where numba's hypot and CPython's may round apart; the caller then
+    runs the Python search."""
+    rx, ry = oth_n - own_n, oth_e - own_e
+    prev = 0.0
+    have_prev = False
+    for i in range(n + 2):
+        a = lo + i * step if i <= n else hi
+        c = _clears_code(dx, dy, side * a, rx, ry, own_n, own_e, oth_n, oth_e, ovx, ovy, radii, pass_astern,
+                         risk_tcpa_s, risk_clearance_m)
+        if c < 0:
+            return 0.0, False
+        if c == 1:
+            if not have_prev:
+                return side * a, True
+            bad, good = prev, a
+            for _ in range(refine):
+                mid = 0.5 * (bad + good)
+                c = _clears_code(dx, dy, side * mid, rx, ry, own_n, own_e, oth_n, oth_e, ovx, ovy, radii,
+                                 pass_astern, risk_tcpa_s, risk_clearance_m)
+                if c < 0:
+                    return 0.0, False
+                if c == 1:
+                    good = mid
+                else:
+                    bad = mid
+            return side * good, True
+        prev, have_prev = a, True
+    return side * hi, True
+
+
+@numba.njit(cache=True)
+def _clears_code(dx, dy, angle, rx, ry, own_n, own_e, oth_n, oth_e, ovx, ovy, radii, pass_astern,
+                 risk_tcpa_s, risk_clearance_m):  # pragma: no cover (compiled)
+    """:func:`_clears` of U turned by angle (geometry.rotate, colregs.cpa inlined): 1 clears, 0 not, -1 tie."""
+    co, si = math.cos(angle), math.sin(angle)
+    vn, ve = co * dx - si * dy, si * dx + co * dy
+    vx, vy = ovx - vn, ovy - ve
+    vv = vx * vx + vy * vy
+    tcpa = 0.0 if vv < 1e-12 else -(rx * vx + ry * vy) / vv
+    if tcpa <= 0.0 or tcpa > risk_tcpa_s:
+        return 1
+    t = max(tcpa, 0.0)
+    gap = math.hypot(rx + vx * t, ry + vy * t) - radii
+    if abs(gap - risk_clearance_m) <= _TIE_M:
+        return -1
+    if gap < risk_clearance_m:
+        return 0
+    if pass_astern:
+        rel_x = (own_n + vn * tcpa) - (oth_n + ovx * tcpa)
+        rel_y = (own_e + ve * tcpa) - (oth_e + ovy * tcpa)
+        return 1 if rel_x * ovx + rel_y * ovy <= 0.0 else 0
+    return 1
 
 
 def _clears(settings: ColregsSettings, v: np.ndarray, own_pos_ned_m: np.ndarray, other_pos_ned_m: np.ndarray,
@@ -300,6 +375,12 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     own_vel = np.asarray(own_vel_ned_mps, float)
     roles: dict[str, Role] = {}
     kept: dict[str, ContactMemory] = {}
+    if settings.enabled and len(obstacles) >= _VECTOR_MIN_CONTACTS:
+        idents = [ob.ident for ob in obstacles]
+        if len(set(idents)) == len(idents):  # (a repeated ident: the scalar loop, last one wins)
+            roles = dict.fromkeys(idents, "none")
+            obstacles = [obstacles[i] for i in _maybe_roled(settings, memory, own_pos, own_vel, own_disc_radius_m,
+                                                             obstacles)]
     for ob in obstacles:
         roles[ob.ident] = "none"
         if not settings.enabled or ob.speed_mps < settings.static_speed_mps:
@@ -322,6 +403,36 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         kept[ob.ident] = prior
         roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
     return roles, ColregsMemory(kept)
+
+
+_VECTOR_MIN_CONTACTS = 12  # from this many contacts on, assess screens them on arrays first
+_SCREEN_TIE = 1e-9         # m, m/s: numpy's hypot and math's may round 1 ulp apart
+
+
+def _maybe_roled(settings: ColregsSettings, memory: ColregsMemory, own_pos: np.ndarray, own_vel: np.ndarray,
+                 own_disc_radius_m: float, obstacles: Sequence[Obstacle]) -> np.ndarray:
+    """Indices (ascending) of the contacts the loop of :func:`assess` may give a role: those it
+    remembers, and those neither static nor free of rule 7 risk. The others get "none" from the
+    loop for certain: rule 7's tcpa is the same arithmetic here (exact), and its clearance and the
+    static speed are screened _SCREEN_TIE wide, so a contact on either threshold is kept and the
+    loop decides it."""
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    V = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
+    radii = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    rx, ry = P[:, 0] - float(own_pos[0]), P[:, 1] - float(own_pos[1])
+    vx, vy = V[:, 0] - float(own_vel[0]), V[:, 1] - float(own_vel[1])
+    vv = vx * vx + vy * vy
+    moving = vv >= 1e-12
+    tcpa = np.zeros(len(obstacles))
+    tcpa[moving] = -(rx[moving] * vx[moving] + ry[moving] * vy[moving]) / vv[moving]
+    t = np.maximum(tcpa, 0.0)
+    dcpa = np.hypot(rx + vx * t, ry + vy * t)
+    risk = (tcpa > 0.0) & (tcpa <= settings.risk_tcpa_s) & (dcpa - radii < settings.risk_clearance_m + _SCREEN_TIE)
+    not_static = np.hypot(V[:, 0], V[:, 1]) >= settings.static_speed_mps - _SCREEN_TIE
+    keep = risk & not_static
+    if memory.contacts:
+        keep |= np.array([ob.ident in memory.contacts for ob in obstacles])
+    return np.flatnonzero(keep)
 
 
 _PAST_RELATIVE_SPEED_MPS = 0.05  # below this the pair moves as one: stalled, or running alongside
