@@ -13,7 +13,7 @@ from typing import Mapping
 import numpy as np
 
 from companion.scenario import Scenario, ScenarioVessel
-from companion.geometry import body_to_ned
+from companion.geometry import body_to_ned, rotate
 from companion.vessel import VesselModel, load_vessel, rk4_many, rk4_step
 
 
@@ -83,19 +83,37 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
     if ctrl:
         zero = np.zeros(3)
         names = [ships[i].name for i in ctrl]
-        eta, nu = rk4_many(np.array([models[n].coeffs for n in names]), np.array([models[n].M_inv for n in names]),
-                           np.array([ships[i].eta for i in ctrl]), np.array([ships[i].nu for i in ctrl]),
+        coeffs, M_inv = _stacked(models, names)
+        eta, nu = rk4_many(coeffs, M_inv, np.array([ships[i].eta for i in ctrl]), np.array([ships[i].nu for i in ctrl]),
                            np.array([tau_body.get(n, zero) for n in names], dtype=float),
                            np.array([zero if b_ned is None else b_ned.get(n, zero) for n in names], dtype=float),
                            float(dt_s))
         for j, i in enumerate(ctrl):
-            ships[i] = replace(ships[i], eta=eta[j], nu=nu[j])
+            s = ships[i]
+            ships[i] = ShipState(s.name, eta[j], nu[j], s.controlled, s.disc_radius_m, s.hull_radius_m)
     for i, s in enumerate(ships):
         if not s.controlled:
+            vn, ve = rotate(float(s.nu[0]), float(s.nu[1]), float(s.eta[2]))   # = s.vel_ned_mps
             eta = s.eta.copy()
-            eta[:2] += s.vel_ned_mps * dt_s
-            ships[i] = replace(s, eta=eta)
+            eta[0] += vn * dt_s
+            eta[1] += ve * dt_s
+            ships[i] = ShipState(s.name, eta, s.nu, s.controlled, s.disc_radius_m, s.hull_radius_m)
     return WorldState(state.t_s + dt_s, tuple(ships))
+
+
+_STACKS: dict[tuple[str, ...], tuple[tuple[VesselModel, ...], np.ndarray, np.ndarray]] = {}
+
+
+def _stacked(models: Mapping[str, VesselModel], names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(coeffs (N, 18), M_inv (N, 3, 3)) of the named models, stacked once per set of models (not per step)."""
+    key = tuple(names)
+    ms = tuple(models[n] for n in names)
+    hit = _STACKS.get(key)
+    if hit is None or any(a is not b for a, b in zip(hit[0], ms)):
+        if len(_STACKS) > 64:
+            _STACKS.clear()
+        hit = _STACKS[key] = (ms, np.array([m.coeffs for m in ms]), np.array([m.M_inv for m in ms]))
+    return hit[1], hit[2]
 
 
 def step_world_previous(models: Mapping[str, VesselModel], state: WorldState, tau_body: Mapping[str, np.ndarray],

@@ -386,8 +386,9 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     for i in biting:
         ob, r = obstacles[i], rows[i]
         asked = sides.get(ob.ident)
+        # (a leg asked for keeps that side: cone_row(leg=True, side=sd).side is sd, so r's own side is skipped)
         legs = [cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, horizon_s=horizon_s, margin_m=margin_m,
-                         h_s=h_s, side=sd, leg=True) for sd in ("port", "starboard")]
+                         h_s=h_s, side=sd, leg=True) for sd in ("port", "starboard") if sd != r.side]
         opts = [(r, 0.0)] + [(lg, departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST)
                               if (asked is not None and lg.side != asked) or (asked is None and r.side is not None)
                               else 0.0)
@@ -396,16 +397,19 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     # A choice is skipped (not solved) only where it provably cannot win: its cost is cost0 + ||V - U'||^2,
     # and ||V - U'||^2 is at least the squared distance from U' to each of its half-planes (V lies in all
     # of them, to the solver's primal tolerance 1e-9: the distance is taken 1e-8 short of the plane).
-    many = any(len(o) > 1 for o in options)
-    if many:
-        viol = lo_base[:k] - A_base[:k] @ U - 1e-8
-        floor2 = np.where(viol > 0.0, viol * viol / np.einsum("ij,ij->i", A_base[:k], A_base[:k]), 0.0)
-        floor2[biting] = 0.0
-        rest_floor2 = float(floor2.max(initial=0.0))
-
     def row_floor2(r: ConeRow) -> float:
         v = r.lo - (r.a[0] * U[0] + r.a[1] * U[1]) - 1e-8
         return v * v / (r.a[0] * r.a[0] + r.a[1] * r.a[1]) if v > 0.0 else 0.0
+
+    rest_floor2 = 0.0
+    if any(len(o) > 1 for o in options):
+        if k > 16:
+            viol = lo_base[:k] - A_base[:k] @ U - 1e-8
+            floor2 = np.where(viol > 0.0, viol * viol / np.einsum("ij,ij->i", A_base[:k], A_base[:k]), 0.0)
+            floor2[biting] = 0.0
+            rest_floor2 = float(floor2.max(initial=0.0))
+        else:
+            rest_floor2 = max((row_floor2(r) for i, r in enumerate(rows) if i not in biting), default=0.0)
 
     best = None
     for combo in itertools.product(*options):
