@@ -174,11 +174,15 @@ def bench_step(n: int, rng) -> dict:
     return _stats(samples)
 
 
-def case2(make=allocation.Allocator) -> tuple[float, dict]:
-    """Real-time factor of paper Case 2, and one allocation call timed on the exact inputs the
-    pilot gave it there (each vessel's tau and previous azimuths, replayed in order)."""
+def case2(make=allocation.Allocator) -> tuple[dict, dict]:
+    """Real-time factor of paper Case 2 ({wall, cpu}: simulated seconds per wall second, and per
+    second of this thread's CPU time, which a loaded machine's preemption does not inflate), and one
+    allocation call timed on the exact inputs the pilot gave it there (each vessel's tau and
+    previous azimuths, replayed in order)."""
     from tools.run_scenario import run
+    c0 = time.thread_time()
     res = run(load_scenario("config/scenarios/paper_case2.toml"), load_settings())
+    cpu_s = time.thread_time() - c0
     vc = load_vessel("cybership2")
     alloc = make(vc.actuator, vc.allocation)
     samples, cpu = [], []
@@ -191,7 +195,8 @@ def case2(make=allocation.Allocator) -> tuple[float, dict]:
             cpu.append((time.thread_time_ns() - c0) * 1e-3)
             az = o.allocation.azimuth_rad
     # this thread's CPU time as well: on a shared machine the wall-clock p99 is mostly preemption
-    return round(res.t_s[-1] / res.wall_s, 1), {**_stats(samples), "cpu": _stats(cpu)}
+    rtf = {"wall": round(res.t_s[-1] / res.wall_s, 1), "cpu": round(res.t_s[-1] / cpu_s, 1)}
+    return rtf, {**_stats(samples), "cpu": _stats(cpu)}
 
 
 def ratios(result: dict) -> dict:
@@ -208,7 +213,11 @@ def ratios(result: dict) -> dict:
         "step_median_over_qp": round(result["step_us"]["median"] / qp, 2),
         "previous_allocation_median_over_qp": round(prev["allocation_us"]["median"] / qp, 2),
         "previous_step_median_over_qp": round(prev["step_us"]["median"] / qp, 2),
-        "realtime_factor_over_previous": round(result["realtime_factor_case2"] / prev["realtime_factor_case2"], 2),
+        "realtime_factor_over_previous": round(result["realtime_factor_case2"]["wall"]
+                                               / prev["realtime_factor_case2"]["wall"], 2),
+        "realtime_factor_cpu_over_previous": round(result["realtime_factor_case2"]["cpu"]
+                                                   / prev["realtime_factor_case2"]["cpu"], 2),
+        "realtime_factor_case2": result["realtime_factor_case2"],   # absolute, beside the ratio
         "allocation_speedup_over_previous": round(prev["allocation_us"]["median"] / result["allocation_us"]["median"], 1),
         "uncompiled_allocation_median_over_qp": round(result["allocation_uncompiled_us"]["median"] / qp, 1),
     }
@@ -238,6 +247,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from tools import companion_bench
         result["companion_cycle_us"] = companion_bench.measure(quick=args.quick)
+        for key, value in result["companion_cycle_us"]["ratios"].items():
+            if key in companion_bench.GOALS:
+                result["ratios"][key] = value
     except ImportError:
         pass
     try:
