@@ -399,6 +399,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
 ARDUPILOT_MODEL = "cybership2_damped"        # the hull real ArduRover sails (config/ardupilot/README.md)
 ARDUPILOT_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion.toml"
 ARDUPILOT_SETUP_S = 120.0                     # wall: EKF ready, mission, arm, mode, per run
+ARDUPILOT_STALL_S = 60.0                      # wall: simulated time not advancing this long ends the run
 AIS_PORT_BLOCK = range(20100, 20900, 10)      # this tool's NMEA servers (vessel i at P + i)
 
 
@@ -497,7 +498,10 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         if not (port_free(pt.serial0) and port_free(pt.serial1) and udp_port_free(pt.json_udp)):
             raise RuntimeError(f"ArduRover instance -I {pt.instance}: port {pt.serial0}/{pt.serial1}/udp {pt.json_udp} "
                                "is taken (another SITL running?)")
-    wall_limit = ARDUPILOT_SETUP_S + duration / speedup * 3.0 + 30.0
+    # A sped-up SITL only reaches its --speedup when the machine has the CPU (lock-step with sim_bridge): on a
+    # loaded 2-core machine Case 2 ran at 0.5x of real time. So a run is cut when its simulated time stops
+    # advancing (ARDUPILOT_STALL_S), and only past 0.5x of real time overall.
+    wall_limit = ARDUPILOT_SETUP_S + duration * 2.0 + 30.0
     t0 = time.monotonic()
     procs: list[subprocess.Popen] = []
     comps: list[subprocess.Popen] = []
@@ -542,6 +546,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.wait("heartbeat", lambda g=g: g.mode is not None, 60.0)
             g.request_ekf_status()
+            g.request_clock()
         for g, v in zip(gcs, ctrl):
             g.upload_mission([ap.mission_latlon(v.target_m, home)])
             if scenario.zones:   # before EKF ready: the companions' first fence download comes after the origin
@@ -561,10 +566,16 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         os.kill(sim.pid, signal.SIGUSR1)   # the scenario's t = 0: traffic starts moving
         all_in_at = None
         arr: dict[str, float] = {}
+        progress = (-1.0, time.monotonic())   # (simulated time, wall clock when it was reached)
         while True:
             for name, t_in in arrivals(scenario, reader.read(), settings.guidance.arrival_radius_m).items():
                 arr.setdefault(name, t_in)
             t_sim = reader.rows[-1]["t_s"] if reader.rows else 0.0
+            if t_sim > progress[0]:
+                progress = (t_sim, time.monotonic())
+            elif time.monotonic() - progress[1] > ARDUPILOT_STALL_S:
+                failed = f"simulated time stalled at {t_sim:.1f} s for {ARDUPILOT_STALL_S:g} s of wall clock"
+                break
             if on_step is not None:
                 on_step(t_sim)
             for g, v in zip(gcs, ctrl):
@@ -619,6 +630,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         "release_t_s": release, "modes": modes, "takeovers": takeovers, "handbacks": handbacks,
         "free_legs": {v.name: free_legs(res, v.name, v.target_m, modes[v.name]) for v in ctrl},
         "texts": {v.name: g.texts[-20:] for v, g in zip(ctrl, gcs)},
+        "companion_lag_s": {v.name: lag_figures(g.companion_lag_s) for v, g in zip(ctrl, gcs)},
         "fence": fence_readback,
     }
     if failed:
@@ -627,6 +639,16 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     if not quiet:
         print(ardupilot_line(summary, out_dir))
     return summary
+
+
+def lag_figures(lags_s: Sequence[float]) -> dict | None:
+    """Median, p99 and max of how far (s of autopilot time) a companion's acted-on fix trailed the autopilot's
+    clock, from COLAV_SEP stamps against SYSTEM_TIME at 10 Hz (so within 0.1 s); None without samples."""
+    if not lags_s:
+        return None
+    a = np.asarray(lags_s, float)
+    return {"n": int(a.size), "median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
+            "max_s": float(a.max())}
 
 
 def upload_fence_checked(gcs, zones, home) -> dict:
@@ -655,10 +677,11 @@ def ardupilot_line(summary: dict, out_dir: Path) -> str:
                     for n, v in summary["vessels"].items() if v["controlled"])
     xte = max((leg["max_xte_m"] for legs in a["free_legs"].values() for leg in legs), default=float("nan"))
     verdict = "PASS" if passed(summary) else "FAIL"
+    lag = ", ".join(f"{v['p99_s']:.2f}" for v in (a.get("companion_lag_s") or {}).values() if v) or "-"
     return (f"{summary['scenario']} on ArduRover ({summary['sitl']['output']}, {summary['sitl']['speedup']:g}x): "
             f"{verdict} min separation {summary['min_separation_m']:.3f} m; arrivals {arr}; max XTE on free legs "
             f"{xte:.2f} m; takeovers {sum(a['takeovers'].values())}, hand-backs {sum(a['handbacks'].values())}; "
-            f"wall {summary['wall_time_s']:.0f} s -> {out_dir / 'summary.json'}"
+            f"wall {summary['wall_time_s']:.0f} s; companion lag p99 {lag} s -> {out_dir / 'summary.json'}"
             + (f" [{summary['sitl']['failure']}]" if summary["sitl"].get("failure") else ""))
 
 
