@@ -186,6 +186,11 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     messages = tuple(unavoidable_text(ob, g.max_speed_mps, eta[:2], V) for ob in plan.obstacles
                      if ob.ident in unavoidable and ob.ident not in memory.announced)
     announced = frozenset(unavoidable) | (memory.announced & {ob.ident for ob in plan.obstacles})
+    shore_first = avoidance.shore_first if avoidance is not None else None
+    if shore_first is not None:   # said once per episode: the shore kept clear, this contact not
+        if SHORE_FIRST not in memory.announced:
+            messages += (shore_first_text(shore_first),)
+        announced |= {SHORE_FIRST}
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
     eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
@@ -255,6 +260,15 @@ def contact_label(ident: str) -> str:
     """``mmsi:235012345`` -> ``MMSI 235012345``, ``sysid:2`` -> ``sysid 2``, a name stays."""
     kind, _, rest = ident.partition(":")
     return f"{'MMSI' if kind == 'mmsi' else kind} {rest}" if rest else ident
+
+
+SHORE_FIRST = "shore-first"   # in PilotMemory.announced while the fallback keeps the shore before traffic
+
+
+def shore_first_text(ident: str) -> str:
+    """The STATUSTEXT-ready line when the fallback keeps clear of the shore (zones) and gives up
+    on a contact, e.g. ``shore first: not clear of MMSI 235012345`` (at most 50 characters)."""
+    return f"shore first: not clear of {contact_label(ident)}"[:50]
 
 
 def unavoidable_text(ob: Obstacle, max_speed_mps: float, own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray) -> str:

@@ -205,6 +205,14 @@ def _segments_intersect(p1, p2, q1, q2) -> bool:
     return on(q1, q2, p1, d1) or on(q1, q2, p2, d2) or on(p1, p2, q1, d3) or on(p1, p2, q2, d4)
 
 
+ZONE_IDENT_PREFIX = "zone:"
+
+
+def is_zone_ident(ident: str) -> bool:
+    """True for the ident of a zone edge made by :func:`zone_obstacles` (the guidance keeps clear of those first)."""
+    return ident.startswith(ZONE_IDENT_PREFIX)
+
+
 def zone_obstacles(zones: Sequence[Zone], own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                    range_m: float) -> list:
     """Every zone edge within ``range_m`` of the disc as a motionless Obstacle for the guidance.
@@ -226,7 +234,7 @@ def zone_obstacles(zones: Sequence[Zone], own_pos_ned_m: np.ndarray, own_disc_ra
             if c - own_disc_radius_m > range_m:
                 continue
             L = max(c, 1.0)
-            out.append(Obstacle(f"zone:{label}:{ei}", p - n * L, np.zeros(2), L - c, 0.0))
+            out.append(Obstacle(f"{ZONE_IDENT_PREFIX}{label}:{ei}", p - n * L, np.zeros(2), L - c, 0.0))
     return out
 
 

@@ -9,20 +9,23 @@ Decentralized (one QP per vessel, V_i in R^2; obstacle j moves at its own veloci
 where n_ij = (q_i - q_j) / ||q_i - q_j|| = grad_{q_i} Delta_ij and m is a margin in metres.
 Centralized (eq. 11 over all N vessels, 2N variables): the pair constraint involves both
 V_i and V_j. An infeasible QP never raises: a least-violation slack QP answers instead, and the
-result says so (``fallback``).
+result says so (``fallback``). Shore first (issue 12): in that fallback the zone rows (static
+zones' edges, companion.zones) are met first, as far as they can be on their own, and only the
+traffic rows give; ``shore_first`` says when traffic had to give for it.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 
 from companion.obstacle import Obstacle
 from companion.qp import Backend, solve_qp
+from companion.zones import is_zone_ident
 
 # Unit normals of the speed-limit octagon; its inscribed circle has radius v_max.
 _OCT = np.array([[math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)] for k in range(8)])
@@ -40,6 +43,7 @@ class AvoidanceResult:
     active_constraints: int
     solve_us: float
     violation_m: float = 0.0   # fallback only: the largest slack used (m of first-order separation)
+    shore_first: str | None = None   # fallback only: a traffic contact left unmet to keep clear of a zone
 
 
 def constraint_rows(own_pos_ned_m: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle],
@@ -77,7 +81,33 @@ def avoid(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_r
     if res.ok:
         active = int(np.sum(A_obs @ res.x - lo_obs < 1e-7)) if len(obstacles) else 0
         return AvoidanceResult(res.x, res.status, False, active, res.solve_us)
+    zone = np.array([is_zone_ident(ob.ident) for ob in obstacles], dtype=bool)
+    if zone.any() and not zone.all():
+        return _shore_first(H, g, A_obs, lo_obs, zone, [ob.ident for ob in obstacles], max_speed_mps, backend,
+                            res.status, res.solve_us)
     return _least_violation(H, g, A_obs, lo_obs, _OCT, max_speed_mps, backend, res.status, res.solve_us)
+
+
+def _shore_first(H, g, A_obs, lo_obs, zone, idents, vmax, backend, status, spent_us) -> AvoidanceResult:
+    """Least violation, zones before traffic (lexicographic): the zone rows' least violation on their
+    own (zero where they can all be met) becomes a hard bound, then the traffic rows get the slack."""
+    first = _least_violation(H, g, A_obs[zone], lo_obs[zone], _OCT, vmax, backend, status, spent_us)
+    if first.status.startswith("stop"):
+        return _least_violation(H, g, A_obs, lo_obs, _OCT, vmax, backend, status, first.solve_us)
+    zone_slack = np.maximum(0.0, lo_obs[zone] - A_obs[zone] @ first.vel_ned_mps)
+    hard_A = np.vstack([A_obs[zone], _OCT])
+    hard_lo = np.concatenate([lo_obs[zone] - zone_slack - 1e-9, np.full(8, -np.inf)])
+    hard_hi = np.concatenate([np.full(int(zone.sum()), np.inf), np.full(8, vmax)])
+    second = _least_violation(H, g, A_obs[~zone], lo_obs[~zone], np.zeros((0, 2)), vmax, backend, status,
+                              first.solve_us, hard=(hard_A, hard_lo, hard_hi))
+    if second.status.startswith("stop"):
+        return first
+    traffic_slack = np.maximum(0.0, lo_obs[~zone] - A_obs[~zone] @ second.vel_ned_mps)
+    worst = int(np.argmax(traffic_slack))
+    given = [i for i, z in zip(idents, zone) if not z][worst] if traffic_slack[worst] > 1e-6 else None
+    return replace(second, active_constraints=len(idents),
+                   violation_m=float(max(traffic_slack.max(initial=0.0), zone_slack.max(initial=0.0))),
+                   shore_first=given)
 
 
 def avoid_centralized(desired_vel_ned_mps: np.ndarray, pos_ned_m: np.ndarray, disc_radius_m: np.ndarray,
@@ -128,20 +158,26 @@ def avoid_centralized(desired_vel_ned_mps: np.ndarray, pos_ned_m: np.ndarray, di
     return _least_violation(H, g, A_obs, lo_obs, oct_rows, max_speed_mps, backend, res.status, res.solve_us)
 
 
-def _least_violation(H, g, A_obs, lo_obs, oct_rows, vmax, backend, status, spent_us) -> AvoidanceResult:
-    """min ||V - U||^2 + w ||s||^2  s.t.  A V + s >= lo, s >= 0, speed octagon: always feasible."""
+def _least_violation(H, g, A_obs, lo_obs, oct_rows, vmax, backend, status, spent_us,
+                     hard: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> AvoidanceResult:
+    """min ||V - U||^2 + w ||s||^2  s.t.  A V + s >= lo, s >= 0, speed octagon: always feasible.
+    ``hard`` (A_h, lo_h, hi_h): more rows lo_h <= A_h V <= hi_h kept without slack (feasible by the caller)."""
     n0, k = H.shape[0], A_obs.shape[0]
     Hs = np.zeros((n0 + k, n0 + k))
     Hs[:n0, :n0] = H
     Hs[n0:, n0:] = 2.0 * _FALLBACK_SLACK_WEIGHT * np.eye(k)
     gs = np.concatenate([g, np.zeros(k)])
-    A = np.zeros((2 * k + oct_rows.shape[0], n0 + k))
+    nh = 0 if hard is None else hard[0].shape[0]
+    A = np.zeros((2 * k + oct_rows.shape[0] + nh, n0 + k))
     A[:k, :n0] = A_obs
     A[:k, n0:] = np.eye(k)
     A[k:2 * k, n0:] = np.eye(k)
-    A[2 * k:, :n0] = oct_rows
+    A[2 * k:2 * k + oct_rows.shape[0], :n0] = oct_rows
     lo = np.concatenate([lo_obs, np.zeros(k), np.full(oct_rows.shape[0], -np.inf)])
     hi = np.concatenate([np.full(2 * k, np.inf), np.full(oct_rows.shape[0], vmax)])
+    if hard is not None:
+        A[2 * k + oct_rows.shape[0]:, :n0] = hard[0]
+        lo, hi = np.concatenate([lo, hard[1]]), np.concatenate([hi, hard[2]])
     res = solve_qp(Hs, gs, A, lo, hi, backend=backend)
     if res.ok:
         return AvoidanceResult(res.x[:n0], f"fallback({status})", True, k, spent_us + res.solve_us,
@@ -237,6 +273,18 @@ def min_separation_within_m(own_pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, 
     return math.hypot(rx + vx * t, ry + vy * t) - radii_m
 
 
+def _separation_within_m(own_pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, ob: Obstacle, radii_m: float,
+                         horizon_s: float) -> float:
+    """:func:`min_separation_within_m`, but a zone edge is the half-plane it stands for (its obstacle is
+    a point on the edge's normal: sailing past that point is not sailing past the shore)."""
+    if not is_zone_ident(ob.ident):
+        return min_separation_within_m(own_pos_ned_m, vel_ned_mps, ob, radii_m, horizon_s)
+    d = np.asarray(own_pos_ned_m, float) - ob.pos_ned_m
+    dist = math.hypot(d[0], d[1])
+    n = d / dist if dist > 1e-9 else np.array([1.0, 0.0])
+    return dist - radii_m + horizon_s * min(0.0, float(n @ vel_ned_mps))
+
+
 MAX_SIDE_CHOICES = 3            # 3^3 QPs of two variables at most
 DEFAULT_DEPARTURE_COST = 0.01   # (m/s)^2: hysteresis of a latched edge (0.1 m/s of |V - U'|)
 RULE_DEPARTURE_COST = 0.04      # (m/s)^2: leaving the rules' side (0.2 m/s of |V - U'|)
@@ -248,6 +296,8 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
                      obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
+    Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
+    does not, whatever the traffic; among those the least zone overlap wins, then the worst contact.
     Ties (within 1 cm) go to the velocity nearest the desired one."""
     cands = [np.zeros(2), np.asarray(desired_vel_ned_mps, float)]
     for k in range(_ESCAPE_DIRECTIONS):
@@ -256,9 +306,11 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
             cands.append(f * max_speed_mps * np.array([math.cos(a), math.sin(a)]))
     best, best_key, best_sep = cands[0], None, -math.inf
     for v in cands:
-        sep = min((min_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s)
-                   for ob in obstacles), default=math.inf)
-        key = (round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
+        seps = [(_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s),
+                 is_zone_ident(ob.ident)) for ob in obstacles]
+        sep = min((d for d, _ in seps), default=math.inf)
+        shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
+        key = (round(shore, 2), round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
         if best_key is None or key > best_key:
             best, best_key, best_sep = v, key, sep
     return best, best_sep
@@ -353,9 +405,15 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     if res.ok:
         return ConeAvoidance(AvoidanceResult(res.x, res.status, False, active, spent), sides_kept, departed, ())
     threats = [ob for ob, r in zip(obstacles, rows) if r.threat or ob.ident in radial]
-    V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, threats or list(obstacles),
+    considered = threats or list(obstacles)
+    # the shore counts whether its cone bites or not: the escape must not run aground
+    considered = considered + [ob for ob in obstacles if is_zone_ident(ob.ident) and ob not in considered]
+    V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, considered,
                               max_speed_mps=max_speed_mps, horizon_s=horizon_s)
-    worst = [ob.ident for ob in (threats or obstacles)
-             if min_separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
-    return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(rows), spent, max(0.0, -sep)),
+    worst = [ob.ident for ob in considered
+             if _separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
+    shore = any(is_zone_ident(ob.ident) for ob in considered)
+    given = next((i for i in worst if not is_zone_ident(i)), None) if shore else None
+    return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(rows), spent, max(0.0, -sep),
+                                         shore_first=given),
                          sides_kept, departed, tuple(worst))
