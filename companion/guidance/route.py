@@ -25,10 +25,14 @@ import numpy as np
 from companion.zones import Zone, clearance_m, signed_area_m2
 
 _TOL = 1e-6
-# Share of the clearance a followed leg may lose before the route is planned again. Heading for a
-# corner past one within the switch radius cuts the rounded corner (the arc's chord), some tenths of
-# a metre: without the slack every control step replanned there (~0.1 s each, which over MAVLink
-# left the autopilot on a stale course), with it only a real push aside (traffic) replans.
+# Share of its clearance a followed leg may lose before the route is planned again, measured from
+# the clearance the leg had when it was accepted (capped at the route's clearance): a leg from a
+# vessel already pushed near the shore is held to what it had then, not to the full clearance.
+# Heading for a corner past one within the switch radius cuts the rounded corner (the arc's chord),
+# some tenths of a metre: without the slack every control step replanned there (~0.1 s each, which
+# over MAVLink left the autopilot on a stale course). Measured against the full clearance, a vessel
+# pushed along the shore inside it replanned every few steps (114 replans in 800 steps, 0.04 m a
+# step, 3 m off a square with 4.5 m clearance); measured from the acceptance, a handful.
 LEG_SLACK = 0.25
 
 
@@ -230,13 +234,33 @@ def leg_is_clear(pos_ned_m, waypoint_ned_m, zones: Sequence[Zone], clearance_m_:
     return _segment_clear(p, q, segments, circles, zones, own)
 
 
+def leg_clearance_m(pos_ned_m, waypoint_ned_m, zones: Sequence[Zone]) -> float:
+    """Least distance (m) of the straight leg from every zone boundary; 0 where it touches or crosses
+    one or runs on the forbidden side (inf without zones)."""
+    p, q = np.asarray(pos_ned_m, dtype=float), np.asarray(waypoint_ned_m, dtype=float)
+    segments, circles = _boundaries(zones)
+    d = math.inf
+    if len(segments):
+        d = float(np.min(_seg_seg_distance(p, q, segments[:, 0], segments[:, 1])))
+    if len(circles):
+        dc = _point_seg_distance(circles[:, :2], p[None, :], q[None, :])
+        for (cn, ce, r), dci in zip(circles, dc):
+            far = max(math.hypot(p[0] - cn, p[1] - ce), math.hypot(q[0] - cn, q[1] - ce))
+            d = min(d, dci - r if dci >= r else (r - far if far <= r else 0.0))
+    if d > 0 and not all(clearance_m(z, 0.5 * (p + q)) > 0 for z in zones):
+        return 0.0
+    return max(d, 0.0)
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class RouteState:
-    """A vessel's route and the index of the waypoint it heads for (1 = the first corner)."""
+    """A vessel's route, the index of the waypoint it heads for (1 = the first corner), the replans so
+    far, and the clearance (m) the leg to that waypoint had when it was accepted."""
 
     route: Route
     index: int = 1
     replans: int = 0
+    leg_clearance_m: float = math.inf
 
 
 def follow_route(state: RouteState | None, zones: Sequence[Zone], pos_ned_m, goal_ned_m, *,
@@ -251,13 +275,21 @@ def follow_route(state: RouteState | None, zones: Sequence[Zone], pos_ned_m, goa
     replan = state is None or not np.allclose(state.route.waypoints_ned_m[-1], goal)
     if not replan:
         index = next_waypoint_index(state.route, pos, state.index, switch_radius_m)
-        state = RouteState(state.route, index, state.replans)
-        wp = state.route.waypoints_ned_m[index]
-        if state.route.found and not leg_is_clear(pos, wp, zones, clearance_m_ * (1.0 - LEG_SLACK)):
-            replan = True
+        accepted = state.leg_clearance_m
+        if state.route.found and zones:
+            c = leg_clearance_m(pos, state.route.waypoints_ned_m[index], zones)
+            if index != state.index:   # a new leg: held to the vessel's own clearance, as a new plan is
+                own = min([clearance_m_] + [clearance_m(z, pos) for z in zones])
+                accepted = min(c, clearance_m_)
+                replan = c < (1.0 - LEG_SLACK) * own - _TOL
+            else:                      # the leg followed: may lose LEG_SLACK of what it had
+                replan = c < (1.0 - LEG_SLACK) * accepted - _TOL
+        state = RouteState(state.route, index, state.replans, accepted)
     if replan:
         route = plan_route(pos, goal, zones, clearance_m_)
         # A corner of the new route within reach counts as reached, or the pilot would stop at it.
         index = next_waypoint_index(route, pos, 1, switch_radius_m) if route.found else 1
-        state = RouteState(route, index, 0 if state is None else state.replans + 1)
+        accepted = min(clearance_m_, leg_clearance_m(pos, route.waypoints_ned_m[index], zones)) \
+            if route.found and zones else math.inf
+        state = RouteState(route, index, 0 if state is None else state.replans + 1, accepted)
     return state, state.route.waypoints_ned_m[min(state.index, len(state.route.waypoints_ned_m) - 1)]

@@ -108,3 +108,49 @@ def test_that_cutting_a_rounded_corner_within_the_switch_radius_does_not_replan(
     for pos in ([9.21, 17.97], [9.25, 18.04], [9.30, 18.15]):
         st, wp = follow_route(st, [bay], pos, goal, clearance_m_=4.5, switch_radius_m=3.5)
     assert st.index == 2 and st.replans == 0
+
+
+def test_that_a_vessel_pushed_along_the_shore_inside_the_clearance_does_not_replan_every_few_steps():
+    # Pushed round a square at 3 m (the route keeps 4.5 m), 0.04 m a step, past several arc corners:
+    # measured against the full clearance this replanned 114 times in 800 steps (~0.1 s each); each
+    # leg is now held to the clearance it had when accepted.
+    from companion.guidance.route import follow_route, leg_clearance_m
+
+    zone = polygon_zone("exclusion", [[0, 0], [10, 0], [10, 10], [0, 10]])
+    goal = np.array([20.0, 5.0])
+    st, _ = follow_route(None, [zone], [-10, 5], goal, clearance_m_=4.5, switch_radius_m=3.5)
+    path = [(n, -3.0) for n in np.arange(-3.0, 13.0, 0.04)] + [(13.0, e) for e in np.arange(-3.0, 13.0, 0.04)]
+    indices = set()
+    for p in path:
+        st, wp = follow_route(st, [zone], p, goal, clearance_m_=4.5, switch_radius_m=3.5)
+        indices.add(st.index)
+        # never a leg that loses more than a quarter of the vessel's own 3 m
+        assert leg_clearance_m(p, wp, [zone]) >= 0.75 * 3.0 - 1e-6
+    assert st.replans <= 2 and len(indices) >= 3          # it walked its corners
+
+
+def test_that_a_leg_accepted_near_the_shore_replans_when_it_loses_a_quarter_of_that():
+    from companion.guidance.route import follow_route, leg_clearance_m
+
+    wall = polygon_zone("exclusion", [[-50, 2], [50, 2], [50, 40], [-50, 40]])    # shore at e = 2
+    goal = np.array([30.0, 0.0])
+    st, wp = follow_route(None, [wall], [0, 0], goal, clearance_m_=4.5, switch_radius_m=3.5)
+    assert st.replans == 0 and st.leg_clearance_m == pytest.approx(2.0)           # accepted at its own 2 m
+    assert leg_clearance_m([1, 0.4], wp, [wall]) == pytest.approx(1.6)
+    st, _ = follow_route(st, [wall], [1, 0.4], goal, clearance_m_=4.5, switch_radius_m=3.5)
+    assert st.replans == 0                                                        # 1.6 m of 2: kept
+    st, _ = follow_route(st, [wall], [2, 0.9], goal, clearance_m_=4.5, switch_radius_m=3.5)
+    assert st.replans == 1                                                        # 1.1 m < 1.5 m: planned again
+
+
+def test_that_leg_clearance_is_the_distance_to_the_nearest_boundary_and_zero_across_land():
+    from companion.guidance.route import leg_clearance_m
+    from companion.zones import circle_zone
+
+    square = polygon_zone("exclusion", [[0, 0], [10, 0], [10, 10], [0, 10]])
+    buoy = circle_zone("exclusion", [30, 0], 2.0)
+    assert leg_clearance_m([-5, -3], [15, -3], [square]) == pytest.approx(3.0)    # parallel to the south edge
+    assert leg_clearance_m([-5, 5], [15, 5], [square]) == 0.0                      # through it
+    assert leg_clearance_m([25, -5], [35, -5], [buoy]) == pytest.approx(3.0)       # 5 m from the centre, r 2
+    assert leg_clearance_m([25, -1], [35, -1], [buoy]) == 0.0
+    assert leg_clearance_m([0, 0], [1, 1], []) == float("inf")
