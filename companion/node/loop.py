@@ -30,16 +30,17 @@ from companion.link import decode, encode
 from companion.link.connection import Link
 from companion.node import takeover
 from companion.node.ais_feeds import AUTOPILOT, DIRECT, AisFeeds
-from companion.node.autopilot_clock import AutopilotClock
+from companion.node.autopilot_clock import CONFIRM_FRAMES, JUMP_AHEAD_S, AutopilotClock
 from companion.node.dispatch import Dispatcher
 from companion.node.mission import Mission
 from companion.node.node_stats import NodeStats
 from companion.node.options import NodeOptions
-from companion.node.output import SEVERITY, Output, mode_text
+from companion.node.output import SEVERITY, Output, contact_name, mode_text
 from companion.node.own_ship import OwnShip
 from companion.node.position_watch import PositionWatch
 from companion.node.static_world import StaticWorld
 from companion.node.watchdog import LinkWatchdog
+from companion.geometry import body_to_ned
 from companion.obstacle import disc_separation_m
 from companion.pilot import PilotMemory, PilotOutput, PilotParams, pilot_step
 from companion.settings import CompanionSettings
@@ -144,6 +145,9 @@ class Node:
 
     def _on_global_position(self, msg) -> None:
         fix = decode.decode_global_position(msg, self.ls)
+        step = self.autopilot_clock.advance(fix.t_boot_s)
+        if not step.accepted:        # off the clock's series: a forged frame, or a new series not yet confirmed
+            return
         if self.own.set_home(fix.lat_deg, fix.lon_deg):
             self.log(f"origin from the first fix {fix.lat_deg:.7f}, {fix.lon_deg:.7f}")
             self.static.set_home(self.own.home)
@@ -152,10 +156,11 @@ class Node:
         self.position.on_fix(self.clock())
         if previous is not None and 3.0 * self.autopilot_clock.period_s < fix.t_boot_s - previous.t_boot_s < 10.0:
             self._slow_telemetry(fix.t_boot_s - previous.t_boot_s)
-        rebooted, due = self.autopilot_clock.advance(fix.t_boot_s)
-        if rebooted:
+        if step.rebooted:
             self._autopilot_rebooted(fix.t_boot_s)
-        if due:
+        elif step.jumped:
+            self.log(f"autopilot clock jumped ahead to {fix.t_boot_s:.2f} s (confirmed by {CONFIRM_FRAMES} fixes)")
+        if step.due:
             self.control_step(self.t_s)
 
     def _slow_telemetry(self, gap_s: float) -> None:
@@ -170,8 +175,9 @@ class Node:
         """time_boot_ms went back: a new time base. Tracks, the pilot's memory and the mission as
         read are of the old one; the autopilot forgot the message rates we asked for."""
         self.stats.count("autopilot_reboots")
-        self.log(f"autopilot clock went back to {t_boot_s:.2f} s (reboot?): tracks, pilot memory and mission cleared")
-        self.tracker = Tracker(self.settings.tracking)
+        self.log(f"autopilot clock went back to {t_boot_s:.2f} s ({CONFIRM_FRAMES} fixes in a row, none of the old "
+                 "clock): a reboot; tracks, pilot memory and mission cleared")
+        self.tracker.clear()           # its counters go on: nothing lost from the stats
         self.ais.clock_restarted(self.settings.tracking)
         self.memory = PilotMemory()
         self.mission = Mission()
@@ -221,6 +227,10 @@ class Node:
         self.output.request("ais_type", build)
 
     def _on_system_time(self, msg) -> None:
+        t_boot_s = int(msg.time_boot_ms) * 1e-3
+        if self.t_s is not None and abs(t_boot_s - self.t_s) > JUMP_AHEAD_S:   # not on our clock: not believed
+            self.stats.count("system_time_off_clock")
+            return
         self.ais.on_system_time(int(msg.time_unix_usec), int(msg.time_boot_ms))
 
     def on_ais_contact(self, contact: decode.AisContact, source: str = AUTOPILOT) -> None:
@@ -229,6 +239,8 @@ class Node:
         if self.own.home is None or self.t_s is None:
             self.stats.count("ais_before_origin")
             return
+        if contact.dimensions_clamped:
+            self.stats.count("ais_dimensions_clamped")
         if not self.ais.accept(contact.ident, source, self.t_s):
             self.stats.count(f"ais_duplicate.{source}")
             return
@@ -248,8 +260,15 @@ class Node:
                                                self._peer_disc, self._peer_hull, self.ls))
 
     def _on_mission_current(self, msg) -> None:
-        if self.mission.on_current(int(msg.seq), int(getattr(msg, "total", 0) or 0)) \
-                and self.memory.mode == "arrived":
+        changes = self.mission.changes
+        if not self.mission.on_current(int(msg.seq), int(getattr(msg, "total", 0) or 0)):
+            return
+        if self.mission.changes != changes:
+            self.log(f"the mission changed (total {self.mission.total}): reading item {self.mission.goal_seq()}")
+        if self.mission.reading:
+            self.stats.count("mission_goal_changes")
+            self._retry_mission()         # at once: the old goal holds until the new item is read
+        if self.memory.mode == "arrived":
             self.memory = PilotMemory()   # a new leg: the pilot's "arrived" is final per goal
 
     def _on_mission_count(self, msg) -> None:
@@ -285,6 +304,7 @@ class Node:
             return None
         wall0 = time.perf_counter()
         eta, nu = state
+        self.tracker.set_own(eta[:2], body_to_ned(nu[:2], eta[2]), self.options.disc_radius_m)   # the cap's ranking
         obstacles = self.tracker.obstacles_at(t_s)
         g = self.settings.guidance
         in_band = {ob.ident for ob in obstacles       # a contact lost in here is held, not dropped
@@ -293,6 +313,10 @@ class Node:
         gone = set(self.tracker.expire(t_s, keep=in_band))
         for ident in sorted(gone):
             self.log(f"contact {ident} not heard for {self.settings.tracking.expiry_s:g} s: dropped")
+        if gone and self.link_ok:     # one line per cycle, however many went (a flood must not flood STATUSTEXT)
+            what = contact_name(min(gone)) if len(gone) == 1 else f"{len(gone)} contacts"
+            self.output.say(mavlink.MAV_SEVERITY_INFO,
+                            f"COLAV {what} not heard {self.settings.tracking.expiry_s:g} s: dropped")
         if gone:
             obstacles = [ob for ob in obstacles if ob.ident not in gone]
         for severity, text in self.ais.account(t_s, {i: self.tracker.last_report_s(i) for i in self.tracker.idents},
@@ -419,7 +443,9 @@ class Node:
         if self.link_ok and self.own.fix is None and self._telemetry_asked_at is not None \
                 and now - self._telemetry_asked_at > 5 * self.ls.command_retry_s:
             self._ask_telemetry()
-        if self.link_ok and self.own.home is not None and self.goal_ned_m() is None:
+        missing = self.mission.missing()       # a known item not read yet is read even with a --goal fallback
+        if self.link_ok and self.own.home is not None and missing is not None \
+                and (missing[0] == "item" or self.goal_ned_m() is None):
             self._retry_mission()
         self._ask_ais_type()
         if self.link_ok and self.target_system is not None:
@@ -482,6 +508,7 @@ class Node:
             "commands_sent": self.output.commands_sent, "link_losses": self.watchdog.losses, "link_ok": self.link_ok,
             "position_ok": self.position_problem is None, "position_problem": self.position_problem,
             "tracker": {k: getattr(self.tracker.counters, k) for k in self.tracker.counters.__slots__},
+            "autopilot_clock": dict(self.autopilot_clock.counters),
             "ais": self.ais.stats(),
             "static_world": {"zones": len(self.static.zones), **self.static.counters},
             "link": {"received": dict(sorted(c.received.items())), "bad_data": c.bad_data,
