@@ -33,7 +33,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -275,18 +275,6 @@ def read_stats(path: Path) -> dict | None:
         return None
 
 
-def _hazards_file(scenario, out_dir: Path, home=None) -> Path | None:
-    """The scenario's zones as charted hazards (GeoJSON, WGS-84 around the simulator's home) for
-    the companions' ``--hazards``; None without zones."""
-    if not scenario.zone:
-        return None
-    from companion.geodesy import DEFAULT_HOME
-    from companion.hazards import zones_to_geojson
-    path = out_dir / "hazards.geojson"
-    path.write_text(json.dumps(zones_to_geojson(scenario.zones, home or DEFAULT_HOME), indent=1) + "\n")
-    return path
-
-
 def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, output: str = "guided",
              config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
              record: bool = True, via_mavproxy: bool = False, viewer: str | None = None,
@@ -340,11 +328,8 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
         procs.append(sim)
         for i in range(len(scenario.controlled)):
             wait_listening(base + 10 * i, 20.0, sim)
-        hazards = _hazards_file(scenario, out_dir)
-        for i, v in enumerate(scenario.controlled):
+        for i, v in enumerate(scenario.controlled):   # zones: sim_bridge serves them as the fence
             extra = ["--duration", f"{wall_limit + 10:g}"]
-            if hazards is not None:
-                extra += ["--hazards", str(hazards)]
             if record:
                 extra += ["--record", str(recordings[v.name]), "--recording-id", recording_id]
                 extra += ["--viewer", viewer] if viewer else []
@@ -414,6 +399,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
 ARDUPILOT_MODEL = "cybership2_damped"        # the hull real ArduRover sails (config/ardupilot/README.md)
 ARDUPILOT_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion.toml"
 ARDUPILOT_SETUP_S = 120.0                     # wall: EKF ready, mission, arm, mode, per run
+ARDUPILOT_STALL_S = 60.0                      # wall: simulated time not advancing this long ends the run
 AIS_PORT_BLOCK = range(20100, 20900, 10)      # this tool's NMEA servers (vessel i at P + i)
 
 
@@ -472,11 +458,18 @@ def free_legs(res: RunResult, name: str, target_m, modes: Sequence[tuple[float, 
 def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: float = 10.0, output: str = "guided",
                   config: Path | None = None, duration_s: float | None = None, quiet: bool = False,
                   first_instance: int = 0, model: str | None = ARDUPILOT_MODEL, companions: bool = True,
-                  record: bool = False) -> dict:
+                  extra_parms: Sequence[Path] = (), record: bool = False, keep_logs: bool = False,
+                  start_mode: str | None = None, on_step: Callable[[float], None] | None = None) -> dict:
     """Real ArduRover SITL for every controlled vessel (``-I first_instance + i``), sim_bridge as the JSON
     physics of all of them in one world, traffic as NMEA AIS into each SERIAL5, one companion per vessel
-    on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0.
+    on SERIAL1 (``companions=False``: ArduRover alone, for tuning); this tool is the GCS on SERIAL0 and
+    uploads the target as the mission and the scenario's zones as the fence. ``extra_parms``: ArduRover
+    parameter files loaded after ours (e.g. config/ardupilot/oa_dijkstra.parm, its own planner).
     ``record``: each companion writes ``<vessel>.rrd`` (what it perceived, on its autopilot's clock).
+    ``keep_logs``: copy each instance's dataflash log to ``out_dir/ardurover-<vessel>.BIN`` before its temp
+    dir goes (tools.ardupilot_tune). ``start_mode`` (default AUTO, MANUAL for actuators) and ``on_step(t_s)``,
+    called about every 0.1 s of simulated time from the release on: a bench that commands the autopilot itself
+    (tools.ardupilot_guided sends GUIDED velocity targets).
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -505,7 +498,10 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         if not (port_free(pt.serial0) and port_free(pt.serial1) and udp_port_free(pt.json_udp)):
             raise RuntimeError(f"ArduRover instance -I {pt.instance}: port {pt.serial0}/{pt.serial1}/udp {pt.json_udp} "
                                "is taken (another SITL running?)")
-    wall_limit = ARDUPILOT_SETUP_S + duration / speedup * 3.0 + 30.0
+    # A sped-up SITL only reaches its --speedup when the machine has the CPU (lock-step with sim_bridge): on a
+    # loaded 2-core machine Case 2 ran at 0.5x of real time. So a run is cut when its simulated time stops
+    # advancing (ARDUPILOT_STALL_S), and only past 0.5x of real time overall.
+    wall_limit = ARDUPILOT_SETUP_S + duration * 2.0 + 30.0
     t0 = time.monotonic()
     procs: list[subprocess.Popen] = []
     comps: list[subprocess.Popen] = []
@@ -516,6 +512,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     failed = None
     reader = TruthReader(truth)
     names = {n: k for k, n in ap.ROVER_MODES.items()}
+    fence_readback: dict[str, dict] = {}
     try:
         sim_cmd = [sys.executable, "-m", "sim_bridge", str(scenario_path), "--ardupilot-json", "--all-vessels",
                    "--instance", str(first_instance), "--ais-port", str(ais_port), "--held", "--truth", str(truth),
@@ -531,7 +528,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             tmp = tempfile.mkdtemp(prefix=f"usv-colav-ardurover-I{pt.instance}-")
             tmp_dirs.append(tmp)
             cmd = ap.ardurover_command(binary, pt.instance, i + 1, home, v.heading_rad * 180.0 / math.pi, speedup,
-                                       output, ais_port + i)
+                                       output, ais_port + i, extra_parms)
             rovers.append(spawn(cmd, out_dir / f"ardurover-{v.name}.log", cwd=Path(tmp)))
             procs.append(rovers[-1])
         gcs = [ap.Gcs(pt.serial0, i + 1) for i, pt in enumerate(ports)]
@@ -549,8 +546,11 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.wait("heartbeat", lambda g=g: g.mode is not None, 60.0)
             g.request_ekf_status()
+            g.request_clock()
         for g, v in zip(gcs, ctrl):
             g.upload_mission([ap.mission_latlon(v.target_m, home)])
+            if scenario.zones:   # before EKF ready: the companions' first fence download comes after the origin
+                fence_readback[v.name] = upload_fence_checked(g, scenario.zones, home)
         for g in gcs:
             g.wait("EKF ready", lambda g=g: (g.ekf_flags & ap.EKF_READY) == ap.EKF_READY
                    and not g.ekf_flags & ap.EKF_CONST_POS, ARDUPILOT_SETUP_S)
@@ -558,22 +558,31 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             g.arm()
         for g in gcs:
             g.wait("armed", lambda g=g: g.armed, 30.0)
-        start_mode = "AUTO" if output == "guided" else "MANUAL"
+        start_mode = start_mode or ("AUTO" if output == "guided" else "MANUAL")
         for g in gcs:
             g.set_mode(start_mode)
         for g in gcs:
             g.wait(start_mode, lambda g=g: g.mode == ap.ROVER_MODES[start_mode], 30.0)
         os.kill(sim.pid, signal.SIGUSR1)   # the scenario's t = 0: traffic starts moving
         all_in_at = None
+        arr: dict[str, float] = {}
+        progress = (-1.0, time.monotonic())   # (simulated time, wall clock when it was reached)
         while True:
-            reader.read()
+            for name, t_in in arrivals(scenario, reader.read(), settings.guidance.arrival_radius_m).items():
+                arr.setdefault(name, t_in)
             t_sim = reader.rows[-1]["t_s"] if reader.rows else 0.0
+            if t_sim > progress[0]:
+                progress = (t_sim, time.monotonic())
+            elif time.monotonic() - progress[1] > ARDUPILOT_STALL_S:
+                failed = f"simulated time stalled at {t_sim:.1f} s for {ARDUPILOT_STALL_S:g} s of wall clock"
+                break
+            if on_step is not None:
+                on_step(t_sim)
             for g, v in zip(gcs, ctrl):
                 g.poll()
                 m = names.get(g.mode, str(g.mode))
                 if not modes[v.name] or modes[v.name][-1][1] != m:
                     modes[v.name].append((t_sim, m))
-            arr = arrivals(scenario, reader.rows, settings.guidance.arrival_radius_m)
             if all_in_at is None and len(arr) == len(ctrl):
                 all_in_at = max(arr.values())
             if all_in_at is not None and t_sim - all_in_at >= SETTLE_AFTER_ARRIVAL_S:
@@ -588,7 +597,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             if time.monotonic() - t0 > wall_limit:
                 failed = f"wall-clock limit {wall_limit:.0f} s reached at simulated {t_sim:.1f} s"
                 break
-            time.sleep(0.05)
+            time.sleep(0.05 if on_step is None else 0.1 / speedup)
     except RuntimeError as exc:
         failed = str(exc)
     finally:
@@ -596,6 +605,11 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.close()
         stop_all([*rovers, *procs[:1]])
+        if keep_logs:
+            for v, tmp in zip(ctrl, tmp_dirs):
+                logs = sorted(Path(tmp).glob("logs/*.BIN"), key=lambda f: f.stat().st_mtime)
+                if logs:
+                    _shutil.copy(logs[-1], out_dir / f"ardurover-{v.name}.BIN")
         for tmp in tmp_dirs:
             _shutil.rmtree(tmp, ignore_errors=True)
     wall = time.monotonic() - t0
@@ -611,10 +625,13 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     handbacks = {n: sum(1 for a, b in itertools.pairwise(ms) if a[1] == "GUIDED" and b[1] == "AUTO") for n, ms in modes.items()}
     summary["sitl"]["ardupilot"] = {
         "binary": str(binary), "instances": [pt.instance for pt in ports], "model": model,
-        "parm_files": [str(p.relative_to(REPO_ROOT)) for p in ap.parm_files(output)],
+        "parm_files": [str(p.relative_to(REPO_ROOT)) if p.is_relative_to(REPO_ROOT) else str(p)
+                       for p in [*ap.parm_files(output), *extra_parms]],
         "release_t_s": release, "modes": modes, "takeovers": takeovers, "handbacks": handbacks,
         "free_legs": {v.name: free_legs(res, v.name, v.target_m, modes[v.name]) for v in ctrl},
         "texts": {v.name: g.texts[-20:] for v, g in zip(ctrl, gcs)},
+        "companion_lag_s": {v.name: lag_figures(g.companion_lag_s) for v, g in zip(ctrl, gcs)},
+        "fence": fence_readback,
     }
     if failed:
         summary["sitl"]["failure"] = failed
@@ -624,16 +641,47 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     return summary
 
 
+def lag_figures(lags_s: Sequence[float]) -> dict | None:
+    """Median, p99 and max of how far (s of autopilot time) a companion's acted-on fix trailed the autopilot's
+    clock, from COLAV_SEP stamps against SYSTEM_TIME at 10 Hz (so within 0.1 s); None without samples."""
+    if not lags_s:
+        return None
+    a = np.asarray(lags_s, float)
+    return {"n": int(a.size), "median_s": float(np.median(a)), "p99_s": float(np.percentile(a, 99)),
+            "max_s": float(a.max())}
+
+
+def upload_fence_checked(gcs, zones, home) -> dict:
+    """Upload ``zones`` as ``gcs``'s autopilot's fence, download it back and compare, item by item.
+
+    Returns {"items": n, "read_back": n, "commands_equal": bool, "max_error_m": float}: the firmware
+    stores lat/lon in degE7 (about 1 cm), param1 (vertex count, radius) as it came."""
+    from companion.link.fence import FenceItem, fence_from_zones, zones_from_fence
+    from companion.zones import Zone
+    sent = fence_from_zones(zones, home)
+    gcs.upload_fence(sent)
+    got = [FenceItem(m.seq, m.command, m.param1, m.x / 1e7, m.y / 1e7) for m in gcs.download(1)]
+    same = [(a.command, a.param1) for a in sent] == [(b.command, b.param1) for b in got]
+    err = float("inf")
+    if same:
+        def pts(z: Zone) -> np.ndarray:
+            return np.atleast_2d(z.center_ned_m) if z.is_circle else z.vertices_ned_m
+        back = zones_from_fence(got, home)
+        err = max(float(np.max(np.hypot(*(pts(a) - pts(b)).T))) for a, b in zip(zones, back))
+    return {"items": len(sent), "read_back": len(got), "commands_equal": same, "max_error_m": err}
+
+
 def ardupilot_line(summary: dict, out_dir: Path) -> str:
     a = summary["sitl"]["ardupilot"]
     arr = ", ".join(f"{n} {v['arrival_time_s']:.1f} s" if v.get("arrival_time_s") is not None else f"{n} not arrived"
                     for n, v in summary["vessels"].items() if v["controlled"])
     xte = max((leg["max_xte_m"] for legs in a["free_legs"].values() for leg in legs), default=float("nan"))
     verdict = "PASS" if passed(summary) else "FAIL"
+    lag = ", ".join(f"{v['p99_s']:.2f}" for v in (a.get("companion_lag_s") or {}).values() if v) or "-"
     return (f"{summary['scenario']} on ArduRover ({summary['sitl']['output']}, {summary['sitl']['speedup']:g}x): "
             f"{verdict} min separation {summary['min_separation_m']:.3f} m; arrivals {arr}; max XTE on free legs "
             f"{xte:.2f} m; takeovers {sum(a['takeovers'].values())}, hand-backs {sum(a['handbacks'].values())}; "
-            f"wall {summary['wall_time_s']:.0f} s -> {out_dir / 'summary.json'}"
+            f"wall {summary['wall_time_s']:.0f} s; companion lag p99 {lag} s -> {out_dir / 'summary.json'}"
             + (f" [{summary['sitl']['failure']}]" if summary["sitl"].get("failure") else ""))
 
 
@@ -676,6 +724,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--model", default=ARDUPILOT_MODEL,
                     help="--ardupilot: config/vessels/NAME.toml of every controlled vessel (default %(default)s)")
     ap.add_argument("--no-companion", action="store_true", help="--ardupilot: ArduRover alone (tuning)")
+    ap.add_argument("--parm", type=Path, action="append", default=[], metavar="FILE.parm",
+                    help="--ardupilot: an ArduRover parameter file loaded after ours (repeatable), e.g. "
+                         "config/ardupilot/oa_dijkstra.parm for its own planner around the fence")
     ap.add_argument("--viewer", default=None, metavar="ADDR",
                     help="also stream every process to a running rerun viewer (PORT, HOST:PORT or rerun+http URL)")
     args = ap.parse_args(argv)
@@ -705,7 +756,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             summary = run_ardupilot(args.scenario, args.out, binary=binary, speedup=args.speedup, output=args.output,
                                     config=args.config, duration_s=args.duration, first_instance=args.instance,
-                                    model=args.model, companions=not args.no_companion)
+                                    model=args.model, companions=not args.no_companion,
+                                    extra_parms=[resolve(p).resolve() for p in args.parm])
         except KeyboardInterrupt:
             print("interrupted: all processes stopped", file=sys.stderr)
             return 1

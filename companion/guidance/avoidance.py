@@ -9,20 +9,23 @@ Decentralized (one QP per vessel, V_i in R^2; obstacle j moves at its own veloci
 where n_ij = (q_i - q_j) / ||q_i - q_j|| = grad_{q_i} Delta_ij and m is a margin in metres.
 Centralized (eq. 11 over all N vessels, 2N variables): the pair constraint involves both
 V_i and V_j. An infeasible QP never raises: a least-violation slack QP answers instead, and the
-result says so (``fallback``).
+result says so (``fallback``). Shore first (issue 12): in that fallback the zone rows (static
+zones' edges, companion.zones) are met first, as far as they can be on their own, and only the
+traffic rows give; ``shore_first`` says when traffic had to give for it.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 
 from companion.obstacle import Obstacle
 from companion.qp import Backend, solve_qp
+from companion.zones import is_zone_ident
 
 # Unit normals of the speed-limit octagon; its inscribed circle has radius v_max.
 _OCT = np.array([[math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)] for k in range(8)])
@@ -40,6 +43,7 @@ class AvoidanceResult:
     active_constraints: int
     solve_us: float
     violation_m: float = 0.0   # fallback only: the largest slack used (m of first-order separation)
+    shore_first: str | None = None   # fallback only: a traffic contact left unmet to keep clear of a zone
 
 
 def constraint_rows(own_pos_ned_m: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle],
@@ -77,7 +81,33 @@ def avoid(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_r
     if res.ok:
         active = int(np.sum(A_obs @ res.x - lo_obs < 1e-7)) if len(obstacles) else 0
         return AvoidanceResult(res.x, res.status, False, active, res.solve_us)
+    zone = np.array([is_zone_ident(ob.ident) for ob in obstacles], dtype=bool)
+    if zone.any() and not zone.all():
+        return _shore_first(H, g, A_obs, lo_obs, zone, [ob.ident for ob in obstacles], max_speed_mps, backend,
+                            res.status, res.solve_us)
     return _least_violation(H, g, A_obs, lo_obs, _OCT, max_speed_mps, backend, res.status, res.solve_us)
+
+
+def _shore_first(H, g, A_obs, lo_obs, zone, idents, vmax, backend, status, spent_us) -> AvoidanceResult:
+    """Least violation, zones before traffic (lexicographic): the zone rows' least violation on their
+    own (zero where they can all be met) becomes a hard bound, then the traffic rows get the slack."""
+    first = _least_violation(H, g, A_obs[zone], lo_obs[zone], _OCT, vmax, backend, status, spent_us)
+    if first.status.startswith("stop"):
+        return _least_violation(H, g, A_obs, lo_obs, _OCT, vmax, backend, status, first.solve_us)
+    zone_slack = np.maximum(0.0, lo_obs[zone] - A_obs[zone] @ first.vel_ned_mps)
+    hard_A = np.vstack([A_obs[zone], _OCT])
+    hard_lo = np.concatenate([lo_obs[zone] - zone_slack - 1e-9, np.full(8, -np.inf)])
+    hard_hi = np.concatenate([np.full(int(zone.sum()), np.inf), np.full(8, vmax)])
+    second = _least_violation(H, g, A_obs[~zone], lo_obs[~zone], np.zeros((0, 2)), vmax, backend, status,
+                              first.solve_us, hard=(hard_A, hard_lo, hard_hi))
+    if second.status.startswith("stop"):
+        return first
+    traffic_slack = np.maximum(0.0, lo_obs[~zone] - A_obs[~zone] @ second.vel_ned_mps)
+    worst = int(np.argmax(traffic_slack))
+    given = [i for i, z in zip(idents, zone) if not z][worst] if traffic_slack[worst] > 1e-6 else None
+    return replace(second, active_constraints=len(idents),
+                   violation_m=float(max(traffic_slack.max(initial=0.0), zone_slack.max(initial=0.0))),
+                   shore_first=given)
 
 
 def avoid_centralized(desired_vel_ned_mps: np.ndarray, pos_ned_m: np.ndarray, disc_radius_m: np.ndarray,
@@ -128,20 +158,26 @@ def avoid_centralized(desired_vel_ned_mps: np.ndarray, pos_ned_m: np.ndarray, di
     return _least_violation(H, g, A_obs, lo_obs, oct_rows, max_speed_mps, backend, res.status, res.solve_us)
 
 
-def _least_violation(H, g, A_obs, lo_obs, oct_rows, vmax, backend, status, spent_us) -> AvoidanceResult:
-    """min ||V - U||^2 + w ||s||^2  s.t.  A V + s >= lo, s >= 0, speed octagon: always feasible."""
+def _least_violation(H, g, A_obs, lo_obs, oct_rows, vmax, backend, status, spent_us,
+                     hard: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> AvoidanceResult:
+    """min ||V - U||^2 + w ||s||^2  s.t.  A V + s >= lo, s >= 0, speed octagon: always feasible.
+    ``hard`` (A_h, lo_h, hi_h): more rows lo_h <= A_h V <= hi_h kept without slack (feasible by the caller)."""
     n0, k = H.shape[0], A_obs.shape[0]
     Hs = np.zeros((n0 + k, n0 + k))
     Hs[:n0, :n0] = H
     Hs[n0:, n0:] = 2.0 * _FALLBACK_SLACK_WEIGHT * np.eye(k)
     gs = np.concatenate([g, np.zeros(k)])
-    A = np.zeros((2 * k + oct_rows.shape[0], n0 + k))
+    nh = 0 if hard is None else hard[0].shape[0]
+    A = np.zeros((2 * k + oct_rows.shape[0] + nh, n0 + k))
     A[:k, :n0] = A_obs
     A[:k, n0:] = np.eye(k)
     A[k:2 * k, n0:] = np.eye(k)
-    A[2 * k:, :n0] = oct_rows
+    A[2 * k:2 * k + oct_rows.shape[0], :n0] = oct_rows
     lo = np.concatenate([lo_obs, np.zeros(k), np.full(oct_rows.shape[0], -np.inf)])
     hi = np.concatenate([np.full(2 * k, np.inf), np.full(oct_rows.shape[0], vmax)])
+    if hard is not None:
+        A[2 * k + oct_rows.shape[0]:, :n0] = hard[0]
+        lo, hi = np.concatenate([lo, hard[1]]), np.concatenate([hi, hard[2]])
     res = solve_qp(Hs, gs, A, lo, hi, backend=backend)
     if res.ok:
         return AvoidanceResult(res.x[:n0], f"fallback({status})", True, k, spent_us + res.solve_us,
@@ -237,6 +273,65 @@ def min_separation_within_m(own_pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, 
     return math.hypot(rx + vx * t, ry + vy * t) - radii_m
 
 
+def _separation_within_m(own_pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, ob: Obstacle, radii_m: float,
+                         horizon_s: float) -> float:
+    """:func:`min_separation_within_m`, but a zone edge is the half-plane it stands for (its obstacle is
+    a point on the edge's normal: sailing past that point is not sailing past the shore)."""
+    if not is_zone_ident(ob.ident):
+        return min_separation_within_m(own_pos_ned_m, vel_ned_mps, ob, radii_m, horizon_s)
+    d = np.asarray(own_pos_ned_m, float) - ob.pos_ned_m
+    dist = math.hypot(d[0], d[1])
+    n = d / dist if dist > 1e-9 else np.array([1.0, 0.0])
+    return dist - radii_m + horizon_s * min(0.0, float(n @ vel_ned_mps))
+
+
+VECTOR_MIN_CONTACTS = 12       # from this many contacts on, avoid_cones screens out redundant ones on arrays
+_OCT_VERTEX = 1.0 / math.cos(math.pi / 8.0)   # the speed octagon's vertices lie at v_max times this
+_REDUNDANT_SLACK_MPS = 1e-6    # a screened-out row holds with this much to spare everywhere in the octagon
+
+
+def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
+                      obstacles: Sequence[Obstacle], *, radial: frozenset[str], horizon_s: float, margin_m: float,
+                      max_speed_mps: float) -> np.ndarray:
+    """Mask (k,) of the contacts :func:`avoid_cones` may leave out: exactly the same answer without them.
+
+    A contact is left out only if its :func:`cone_row` is, for certain, the cut-off half-plane
+    n . V >= lo (the branch ``dot1 < 0 and dot1^2 > R^2 |c|^2``, not ``inside``, centres apart) and
+    every V of the speed octagon satisfies it with _REDUNDANT_SLACK_MPS to spare:
+    min over the octagon of n . V >= -v_max / cos(pi/8) (|n| = 1, the octagon inside the circle
+    through its vertices), so ``-v_max / cos(pi/8) >= lo + slack`` suffices. Then (1) the QP's feasible
+    set is the same with or without the row, hence the same unique optimum and the same feasibility;
+    (2) the row is not active (its slack exceeds the 1e-7 the active count uses, the solver's primal
+    tolerance being 1e-9); (3) it has no side and is no threat, so it is never one of the biting
+    choices, never in the sides kept, and never among the threats of the max-CPA fallback (which
+    falls back to every contact, these included, as before). Physically: at any speed we can reach,
+    the range to that contact cannot close to its disc within the horizon. The branch tests are the
+    same float operations as cone_row's; the one hypot (centres apart) is screened _TIE_MPS wide.
+    """
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
+    R = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float) + margin_m
+    px, py = P[:, 0] - own_pos_ned_m[0], P[:, 1] - own_pos_ned_m[1]
+    dist = np.hypot(px, py)
+    wx, wy = desired_vel_ned_mps[0] - Vj[:, 0], desired_vel_ned_mps[1] - Vj[:, 1]
+    cx, cy = wx - px / horizon_s, wy - py / horizon_s
+    dot1 = cx * px + cy * py
+    cc = cx * cx + cy * cy
+    cutoff = (dot1 < 0.0) & (dot1 * dot1 > R * R * cc) & (dist > R + 1e-9 + _TIE_MPS * np.maximum(1.0, dist))
+    cutoff &= cc >= (R / horizon_s) ** 2 * (1.0 + 1e-12) + 1e-300   # not inside (and |c| > 1e-12)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.sqrt(cc)
+        nx, ny = cx / n, cy / n
+        lo = nx * Vj[:, 0] + ny * Vj[:, 1] + (nx * (px + R * nx) + ny * (py + R * ny)) / horizon_s
+    far = cutoff & (-max_speed_mps * _OCT_VERTEX * (1.0 + 1e-12) >= lo + _REDUNDANT_SLACK_MPS)
+    if radial:
+        far &= np.array([ob.ident not in radial for ob in obstacles])
+    return far
+
+
+_TIE_MPS = 1e-9
+
+
 MAX_SIDE_CHOICES = 3            # 3^3 QPs of two variables at most
 DEFAULT_DEPARTURE_COST = 0.01   # (m/s)^2: hysteresis of a latched edge (0.1 m/s of |V - U'|)
 RULE_DEPARTURE_COST = 0.04      # (m/s)^2: leaving the rules' side (0.2 m/s of |V - U'|)
@@ -248,6 +343,8 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
                      obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
+    Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
+    does not, whatever the traffic; among those the least zone overlap wins, then the worst contact.
     Ties (within 1 cm) go to the velocity nearest the desired one."""
     cands = [np.zeros(2), np.asarray(desired_vel_ned_mps, float)]
     for k in range(_ESCAPE_DIRECTIONS):
@@ -256,9 +353,11 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
             cands.append(f * max_speed_mps * np.array([math.cos(a), math.sin(a)]))
     best, best_key, best_sep = cands[0], None, -math.inf
     for v in cands:
-        sep = min((min_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s)
-                   for ob in obstacles), default=math.inf)
-        key = (round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
+        seps = [(_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s),
+                 is_zone_ident(ob.ident)) for ob in obstacles]
+        sep = min((d for d, _ in seps), default=math.inf)
+        shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
+        key = (round(shore, 2), round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
         if best_key is None or key > best_key:
             best, best_key, best_sep = v, key, sep
     return best, best_sep
@@ -290,6 +389,12 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     """
     U = np.asarray(desired_vel_ned_mps, float)
     departure_cost = departure_cost or {}
+    everyone = obstacles
+    if len(obstacles) >= VECTOR_MIN_CONTACTS:
+        far = redundant_cutoffs(U, own_pos_ned_m, own_disc_radius_m, obstacles, radial=radial, horizon_s=horizon_s,
+                                margin_m=margin_m, max_speed_mps=max_speed_mps)
+        if far.any():
+            obstacles = [ob for ob, f in zip(obstacles, far) if not f]
     rows: list[ConeRow] = []
     for ob in obstacles:
         if ob.ident in radial:
@@ -299,18 +404,30 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
             rows.append(cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, horizon_s=horizon_s, margin_m=margin_m,
                                  h_s=h_s, side=sides.get(ob.ident)))
     spent = 0.0
+    k = len(rows)
+    # A, lo, hi built once; each choice of edges below overwrites only its biting rows
+    A_base, lo_base, hi_base = np.empty((k + 8, 2)), np.empty(k + 8), np.empty(k + 8)
+    for i, r in enumerate(rows):
+        A_base[i] = r.a
+        lo_base[i] = r.lo
+    A_base[k:], lo_base[k:] = _OCT, -np.inf
+    hi_base[:k], hi_base[k:] = np.inf, max_speed_mps
+    g = -2.0 * U
 
-    def solve(rs: list[ConeRow]):
+    def solve(changed: dict[int, ConeRow]):
         nonlocal spent
-        A_obs = np.array([r.a for r in rs]).reshape(-1, 2)
-        lo_obs = np.array([r.lo for r in rs])
-        A = np.vstack([A_obs, _OCT])
-        lo = np.concatenate([lo_obs, np.full(8, -np.inf)])
-        hi = np.concatenate([np.full(len(rs), np.inf), np.full(8, max_speed_mps)])
-        res = solve_qp(2.0 * np.eye(2), -2.0 * U, A, lo, hi, backend=backend)
+        A, lo = A_base, lo_base
+        if changed:
+            A, lo = A_base.copy(), lo_base.copy()
+            for i, r in changed.items():
+                A[i] = r.a
+                lo[i] = r.lo
+        res = solve_qp(_H.copy(), g, A, lo, hi_base, backend=backend)
         spent += res.solve_us
-        active = int(np.sum(A_obs @ res.x - lo_obs < 1e-7)) if (res.ok and len(rs)) else 0
-        return res, active
+        return res, A, lo
+
+    def active_rows(res, A, lo) -> int:
+        return int(np.sum(A[:k] @ res.x - lo[:k] < 1e-7)) if (res.ok and k) else 0
 
     # Every contact that bites (at most MAX_SIDE_CHOICES, in list order) offers its other half-
     # planes too: the other leg, or both legs where the cut-off disc was nearer. The least cost
@@ -321,41 +438,73 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     for i in biting:
         ob, r = obstacles[i], rows[i]
         asked = sides.get(ob.ident)
+        # (a leg asked for keeps that side: cone_row(leg=True, side=sd).side is sd, so r's own side is skipped)
         legs = [cone_row(own_pos_ned_m, own_disc_radius_m, ob, U, horizon_s=horizon_s, margin_m=margin_m,
-                         h_s=h_s, side=sd, leg=True) for sd in ("port", "starboard")]
+                         h_s=h_s, side=sd, leg=True) for sd in ("port", "starboard") if sd != r.side]
         opts = [(r, 0.0)] + [(lg, departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST)
                               if (asked is not None and lg.side != asked) or (asked is None and r.side is not None)
                               else 0.0)
                              for lg in legs if lg.side is not None and lg.side != r.side]
         options.append(opts)
+    # A choice is skipped (not solved) only where it provably cannot win: its cost is cost0 + ||V - U'||^2,
+    # and ||V - U'||^2 is at least the squared distance from U' to each of its half-planes (V lies in all
+    # of them, to the solver's primal tolerance 1e-9: the distance is taken 1e-8 short of the plane).
+    def row_floor2(r: ConeRow) -> float:
+        v = r.lo - (r.a[0] * U[0] + r.a[1] * U[1]) - 1e-8
+        return v * v / (r.a[0] * r.a[0] + r.a[1] * r.a[1]) if v > 0.0 else 0.0
+
+    rest_floor2 = 0.0
+    if any(len(o) > 1 for o in options):
+        if k > 16:
+            viol = lo_base[:k] - A_base[:k] @ U - 1e-8
+            floor2 = np.where(viol > 0.0, viol * viol / np.einsum("ij,ij->i", A_base[:k], A_base[:k]), 0.0)
+            floor2[biting] = 0.0
+            rest_floor2 = float(floor2.max(initial=0.0))
+        else:
+            rest_floor2 = max((row_floor2(r) for i, r in enumerate(rows) if i not in biting), default=0.0)
+
     best = None
     for combo in itertools.product(*options):
-        t_rows = list(rows)
         cost0 = 0.0
-        for i, (row, c) in zip(biting, combo):
-            t_rows[i] = row
+        for _row, c in combo:
             cost0 += c
-        res_t, act_t = solve(t_rows)
+        if best is not None and (cost0 >= best[0] - 1e-12 or cost0 + max(
+                rest_floor2, max(row_floor2(row) for row, _c in combo)) >= best[0] - 1e-12):
+            continue
+        changed = {i: row for i, (row, _c) in zip(biting, combo) if row is not rows[i]}
+        res_t, A_t, lo_t = solve(changed)
         if not res_t.ok:
             continue
-        cost = float(np.sum((res_t.x - U) ** 2)) + cost0
+        dn, de = res_t.x[0] - U[0], res_t.x[1] - U[1]
+        cost = float(dn * dn + de * de) + cost0
         if best is None or cost < best[0] - 1e-12:
-            best = (cost, res_t, act_t, t_rows)
+            best = (cost, res_t, A_t, lo_t, changed)
     departed: tuple[str, ...] = ()
     if best is not None:
-        _, res, active, t_rows = best
+        _, res, A_t, lo_t, changed = best
+        active = active_rows(res, A_t, lo_t)
+        t_rows = list(rows)
+        for i, row in changed.items():
+            t_rows[i] = row
         departed = tuple(a.ident for a, b in zip(rows, t_rows)
                          if a is not b and sides.get(a.ident) is not None and b.side != sides.get(a.ident))
         rows = t_rows
     else:
-        res, active = solve(rows)
+        res, A_t, lo_t = solve({})
+        active = active_rows(res, A_t, lo_t)
     sides_kept = {r.ident: r.side for r in rows if r.side is not None}
     if res.ok:
         return ConeAvoidance(AvoidanceResult(res.x, res.status, False, active, spent), sides_kept, departed, ())
     threats = [ob for ob, r in zip(obstacles, rows) if r.threat or ob.ident in radial]
-    V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, threats or list(obstacles),
+    considered = threats or list(everyone)
+    # the shore counts whether its cone bites or not: the escape must not run aground
+    considered = considered + [ob for ob in everyone if is_zone_ident(ob.ident) and ob not in considered]
+    V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, considered,
                               max_speed_mps=max_speed_mps, horizon_s=horizon_s)
-    worst = [ob.ident for ob in (threats or obstacles)
-             if min_separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
-    return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(rows), spent, max(0.0, -sep)),
+    worst = [ob.ident for ob in considered
+             if _separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
+    shore = any(is_zone_ident(ob.ident) for ob in considered)
+    given = next((i for i in worst if not is_zone_ident(i)), None) if shore else None
+    return ConeAvoidance(AvoidanceResult(V, f"max_cpa({res.status})", True, len(everyone), spent, max(0.0, -sep),
+                                         shore_first=given),
                          sides_kept, departed, tuple(worst))

@@ -10,13 +10,15 @@ SITL instances -I 0..9 (this file's block); the runs are sequential.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
 
 from companion.config import CONFIG_DIR
 from tools import ardupilot as ap
-from tools.ardupilot_tune import LEG, leg_metrics
+from tools import ardupilot_guided as guided
+from tools.ardupilot_tune import LEG, leg_metrics, parm_value
 from tools.sitl import run_ardupilot
 from tools.summary import passed
 
@@ -46,30 +48,70 @@ def check(summary: dict, out: Path, n: int, *, handbacks: bool) -> None:
     assert passed(summary)
 
 
-def test_that_ardurover_alone_sails_the_45_m_leg_in_auto(tmp_path):
-    """The tuning goal of config/ardupilot/rudder_throttle.parm: arrival within WP_RADIUS (1 m); cross-track
-    error measured 1.09 m against the 1 m goal (config/ardupilot/README.md), so 1.25 m is asserted."""
+def test_that_ardurover_alone_sails_the_45_m_leg_in_auto_within_1_m_of_the_line(tmp_path):
+    """Issue 9's goal for config/ardupilot/rudder_throttle.parm, from sim_bridge's truth: cross-track error
+    <= 1 m on the whole leg and arrival within WP_RADIUS, at the cruise speed. Measured (tools.ardupilot_tune,
+    4 runs): max XTE 0.37-0.38 m, arrival at 118 s (closest 0.32-0.34 m), heading swing 23-24 deg peak to
+    peak; before PSC_VEL_D the hull made a limit cycle of 53 deg and 1.09 m, which the swing bound catches."""
     s = run_ardupilot(LEG, tmp_path, binary=BINARY, speedup=SPEEDUP, companions=False, quiet=True)
-    assert "failure" not in s["sitl"]
+    assert "failure" not in s["sitl"], s["sitl"]["failure"]
     rows = [json.loads(line) for line in (tmp_path / "truth.jsonl").read_text().splitlines()[1:]]
     from companion.scenario import load_scenario
     v = load_scenario(LEG).vessel[0]
-    m = leg_metrics(rows, v.position_m, v.target_m, 1.0)
-    assert m["arrival_s"] is not None and m["closest_m"] <= 1.0
-    assert m["max_xte_m"] <= 1.25
-    assert 0.3 <= m["mean_speed_mps"] <= 0.45                          # CRUISE_SPEED 0.4
+    layout = ap.PARM_DIR / ap.LAYOUT_PARMS["guided"]
+    wp_radius = parm_value(layout, "WP_RADIUS")
+    cruise = parm_value(layout, "CRUISE_SPEED")
+    m = leg_metrics(rows, v.position_m, v.target_m, wp_radius)
+    assert m["arrival_s"] is not None and m["closest_m"] <= wp_radius, m
+    assert m["max_xte_m"] <= 1.0, m
+    assert 0.75 * cruise <= m["mean_speed_mps"] <= 1.1 * cruise, m   # start from rest, then CRUISE_SPEED
+    assert m["heading_p2p_deg"] <= 40.0, m
 
 
-@pytest.mark.slow  # not repeatable yet: in clean-clone rehearsals a vessel failed to arrive or the upload timed out
+def check_guided_following(m: dict) -> None:
+    """Every segment after its settling time: the velocity-vector error median within the hull-derived
+    tolerance (tools.ardupilot_guided: 1.5 m of disc margin over a 30 s hold = 0.05 m/s), its worst within
+    twice that, the course error median within asin(tolerance / speed); the run stayed in GUIDED (no
+    "target not received" fallback to loiter) with targets at ~10 Hz as the companion sends them."""
+    assert m["failure"] is None, m["failure"]
+    assert [mode for _, mode in m["modes"]["boat"]] == ["GUIDED"], m["modes"]
+    assert m["sent_per_s"] >= 5.0, m["sent_per_s"]
+    tol = m["tolerance_mps"]
+    for seg in m["segments"]:
+        assert seg["samples"] >= 100, seg
+        assert seg["settling_s"] is not None, seg                      # ends inside the tolerance
+        assert seg["vel_err_median_mps"] <= tol, seg
+        assert seg["vel_err_worst_mps"] <= 2.0 * tol, seg
+        assert seg["speed_err_median_mps"] <= tol, seg
+        assert seg["course_err_median_deg"] <= math.degrees(math.asin(tol / seg["speed_mps"])), seg
+
+
+def test_that_ardurover_follows_the_companions_guided_velocity_targets_quick(tmp_path):
+    """The companion's own message (SET_POSITION_TARGET_LOCAL_NED, type_mask 3527) on SERIAL1: 0.3 m/s north,
+    then 0.2 m/s north-east, 50 s each. Measured (python -m tools.ardupilot_guided --schedule quick): settling
+    18.5 / 27.5 s, vector error median 0.019 / 0.040 m/s (worst 0.021 / 0.056), course error median 0.6 / 9.2 deg."""
+    check_guided_following(guided.run(tmp_path, binary=BINARY, segments=guided.SCHEDULES["quick"], speedup=SPEEDUP,
+                                      first_instance=1))
+
+
+@pytest.mark.slow
+def test_that_ardurover_follows_the_companions_guided_velocity_targets_through_a_90_deg_turn(tmp_path):
+    """0.3 m/s north, 0.3 m/s east, 0.2 m/s north-east, 70 s each (python -m tools.ardupilot_guided). Measured:
+    after the 90 deg turn the hull crabs (sway v -0.03 m/s decays over minutes: heading held to ~1 deg, course
+    7.9 deg off, median), vector error median 0.049 m/s against the 0.05 tolerance: the tightest segment."""
+    check_guided_following(guided.run(tmp_path, binary=BINARY, segments=guided.SCHEDULES["full"], speedup=SPEEDUP,
+                                      first_instance=2))
+
+
+@pytest.mark.slow  # 3 of 5 consecutive runs passed: the fourth was cut by the machine's load, the fifth dithered
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
-    """Known to overlap discs (measured -2.14 m, craft2 past the static craft3, hull gap +0.86 m): the hull under
-    ArduRover's steering does not follow the emergency velocity closely enough. Everything else is asserted;
-    a disc overlap without hull contact is reported as XFAIL with its figure, hull contact fails."""
-    s = run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True)
-    assert s["min_hull_gap_m"] >= 0.0 and s["collisions"] == 0, s["min_hull_gap_m"]
-    if s["min_separation_m"] < 0.0:
-        pytest.xfail(f"disc separation {s['min_separation_m']:.2f} m < 0 (hull gap {s['min_hull_gap_m']:.2f} m)")
-    check(s, tmp_path, 2, handbacks=True)
+    """With config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for
+    ArduRover's velocity-following error, d_CR 6 m): 3 consecutive passes at 10x, min separation 0.99, 1.45 and
+    1.47 m; then craft2 dithered 300 s before the static craft3 (emergency <-> COLREGs, ArduRover's GUIDED
+    velocity trails the commanded one by 8-10 s). Before, with the defaults: -2.14 m, -1.25 m, or a boat
+    orbiting its goal in GUIDED. README "With real ArduRover SITL"."""
+    check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
+          handbacks=True)
 
 
 @pytest.mark.slow
