@@ -32,3 +32,21 @@ def test_that_ardurover_stores_the_zones_as_its_fence_and_the_companion_reads_th
         assert fence["max_error_m"] < 0.02          # degE7 storage: about a centimetre
     log = (tmp_path / "craft.log").read_text()
     assert "fence: 4 zones from 7 items" in log, log   # downloaded by the companion from the firmware
+
+
+@pytest.mark.slow   # two real-firmware runs of ~60-80 s wall each
+def test_that_ardurover_alone_with_oa_dijkstra_and_our_companion_both_round_the_fenced_bay(tmp_path: Path):
+    """The side-by-side of the README (static zones): the same fence, ArduRover alone in AUTO with its
+    own planner (OA_TYPE 2, config/ardupilot/oa_dijkstra.parm) against our companion in GUIDED."""
+    bay = SCENARIOS / "concave_bay.toml"
+    oa = run_ardupilot(bay, tmp_path / "oa_dijkstra", binary=BINARY, speedup=8.0, first_instance=40, quiet=True,
+                       companions=False, extra_parms=[CONFIG_DIR / "ardupilot" / "oa_dijkstra.parm"])
+    ours = run_ardupilot(bay, tmp_path / "companion", binary=BINARY, speedup=8.0, first_instance=40, quiet=True)
+    for s in (oa, ours):
+        assert "failure" not in s["sitl"], s["sitl"]["failure"]
+        assert s["sitl"]["ardupilot"]["fence"]["craft"]["commands_equal"]
+        assert s["vessels"]["craft"]["arrived"]
+        # The straight line (60 m) runs into the bay's back wall: arriving at all means going round it.
+        assert s["vessels"]["craft"]["path_length_m"] > 80.0
+    assert ours["sitl"]["ardupilot"]["takeovers"]["craft"] >= 1              # the companion steered it round
+    assert sum(oa["sitl"]["ardupilot"]["takeovers"].values()) == 0         # AUTO all the way, no companion
