@@ -397,7 +397,8 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
 
 
 ARDUPILOT_MODEL = "cybership2_damped"        # the hull real ArduRover sails (config/ardupilot/README.md)
-ARDUPILOT_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion.toml"
+ARDUPILOT_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion.toml"              # guided output
+ARDUPILOT_ACTUATORS_CONFIG = REPO_ROOT / "config" / "ardupilot" / "companion_actuators.toml"
 ARDUPILOT_SETUP_S = 120.0                     # wall: EKF ready, mission, arm, mode, per run
 ARDUPILOT_STALL_S = 60.0                      # wall: simulated time not advancing this long ends the run
 AIS_PORT_BLOCK = range(20100, 20900, 10)      # this tool's NMEA servers (vessel i at P + i)
@@ -475,7 +476,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     from tools import ardupilot as ap
 
     scenario = load_scenario(scenario_path)
-    config = config or ARDUPILOT_CONFIG
+    config = config or (ARDUPILOT_ACTUATORS_CONFIG if output == "actuators" else ARDUPILOT_CONFIG)
     settings = load_settings(config)
     check_form(settings)
     if model:
