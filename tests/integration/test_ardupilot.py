@@ -67,13 +67,12 @@ def test_that_ardurover_alone_sails_the_45_m_leg_in_auto_within_1_m_of_the_line(
     assert "Reached waypoint #1" in s["sitl"]["ardupilot"]["texts"]["boat"]   # ArduRover's own arrival, too
 
 
-@pytest.mark.slow  # 3 of 5 consecutive runs passed: the fourth was cut by the machine's load, the fifth dithered
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
-    """With config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for
-    ArduRover's velocity-following error, d_CR 6 m): 3 consecutive passes at 10x, min separation 0.99, 1.45 and
-    1.47 m; then craft2 dithered 300 s before the static craft3 (emergency <-> COLREGs, ArduRover's GUIDED
-    velocity trails the commanded one by 8-10 s). Before, with the defaults: -2.14 m, -1.25 m, or a boat
-    orbiting its goal in GUIDED. README "With real ArduRover SITL"."""
+    """config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for ArduRover's
+    velocity-following error, d_CR 6 m) on rudder_throttle.parm: 6 consecutive passes at 10x, min separation
+    2.10-2.28 m, arrivals craft1 131-143 s, craft2 198-238 s, 83-160 s wall on the shared machine (45-87 s CPU
+    for all processes). Before, with the defaults: -2.14 m, -1.25 m, or a boat orbiting its goal in GUIDED.
+    README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
 
