@@ -79,14 +79,16 @@ def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
 
 @pytest.mark.slow
 def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
-    """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, and on a loaded 2-core
-    machine it falls behind a faster autopilot. Measured: PASS at 10x on a quiet machine (min separation
-    1.56 m, arrivals 240.7 / 221.0 s, 97 s wall); no arrival at 5x and at 10x with the machine loaded."""
+    """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, with
+    config/ardupilot/companion_actuators.toml (no GUIDED margins: with them the boats deadlocked near their
+    starts). Measured: PASS, min separation 0.75 m, arrivals 147.5 / 141.2 s, 109 s wall (47 s CPU)."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=3.0, output="actuators", quiet=True), tmp_path,
           2, handbacks=False)
 
 
 @pytest.mark.slow
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
+    """Measured: PASS, min separation 0.55 m, all four arrived (80.7-224.3 s), takeovers = hand-backs 9,
+    281 s wall at 10x on the shared machine (139 s CPU); with the day's earlier parm 2.42 m, 12 / 12, 410 s."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
