@@ -11,7 +11,7 @@ os.environ.setdefault("ARDUROVER_FIXTURES", str(Path(__file__).resolve().parent 
 
 
 def pytest_configure(config):
-    """Compile the numba kernels (thrust allocation, vessel RK4) once, before a test starts a simulator
+    """Compile the numba kernels (thrust allocation, vessel RK4, COLREGs search) once, before a test starts a simulator
     or companion process that would compile them itself while the test waits (cache=True keeps them)."""
     import numpy as np
 
@@ -25,6 +25,10 @@ def pytest_configure(config):
     rk4_step(model, z, z, z, 0.05)
     state_derivative(model, z, z, z)
     rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
+    from companion.guidance.colregs import _alteration_search  # the COLREGs alteration search (compiled)
+
+    for side, astern in ((1, True), (-1, False)):
+        _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)
 
 
 @pytest.fixture(scope="session")
