@@ -113,6 +113,14 @@ class VelocityPlan:
     obstacles: Sequence[Obstacle]        # those within sensing range
     margin_m: float                      # separation the QP keeps in this band
     time_to_contact_s: float = math.inf  # least over the contacts (trigger "risk" only)
+    stacked: tuple | None = None         # (pos (k, 2), vel (k, 2), disc radius (k,)) of obstacles, when many
+
+
+def stack_obstacles(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pos_ned_m (k, 2), vel_ned_mps (k, 2), disc_radius_m (k,)) of the obstacles, for the array screens."""
+    return (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
+            np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
+            np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
 
 
 def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel_ned_mps: np.ndarray,
@@ -121,8 +129,9 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     g = params.settings.guidance
     pos = eta[:2]
     many = len(obstacles) >= VECTOR_MIN_CONTACTS
+    stacked = None
     if many:
-        in_range, nid, d = _in_range_many(params, pos, obstacles)
+        in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
     else:
         in_range, nid, d = [], None, math.inf
         for ob in obstacles:  # one pass: range filter and nearest, each separation computed once
@@ -136,7 +145,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     risk = g.trigger == "risk"
     ttc = math.inf
     if risk and many and in_range:
-        ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), in_range)
+        ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
     elif risk:
         for ob in in_range:
             radii = params.disc_radius_m + ob.disc_radius_m
@@ -149,14 +158,14 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, float(eta[2]),
                                  in_range, t_s, own_disc_radius_m=params.disc_radius_m,
                                  act_time_s=params.band_time_s if risk else 0.0,
-                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf)
+                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked)
     U_biased = U
     if mode in ("colregs", "emergency"):
         U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=g.method == "velocity_obstacle")
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
-    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc)
+    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked)
 
 
 # From this many contacts on, the per-contact loops of a step run over numpy arrays. Same results: the
@@ -168,9 +177,9 @@ _TIE = 1e-9
 
 
 def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obstacle]):
-    """(in range, nearest ident, its separation) as the scalar loop of plan_velocity gives them."""
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    R = np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    """(in range, nearest ident, its separation) as the scalar loop of plan_velocity gives them, and the
+    stacked arrays of those in range."""
+    P, V, R = stack_obstacles(obstacles)
     sep = np.hypot(pos[0] - P[:, 0], pos[1] - P[:, 1]) - (params.disc_radius_m + R)
     rng = params.settings.guidance.sensing_range_m
     tie = _TIE * max(1.0, abs(rng))
@@ -180,7 +189,7 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
                                       obstacles[i].disc_radius_m) <= rng
     idx = np.flatnonzero(inside)
     if not len(idx):
-        return [], None, math.inf
+        return [], None, math.inf, None
     in_range = [obstacles[i] for i in idx]
     low = sep[idx].min()
     nid, d = None, math.inf
@@ -188,14 +197,13 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
         s_i = disc_separation_m(pos, params.disc_radius_m, obstacles[i].pos_ned_m, obstacles[i].disc_radius_m)
         if s_i < d:
             nid, d = obstacles[i].ident, s_i
-    return in_range, nid, d
+    return in_range, nid, d, (P[idx], V[idx], R[idx])
 
 
-def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, obstacles: Sequence[Obstacle]) -> float:
-    """min over obstacles and own velocities of risk.time_to_contact_s, on arrays (same operations)."""
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
-    radius = params.disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, stacked) -> float:
+    """min over obstacles (stacked arrays) and own velocities of risk.time_to_contact_s, on arrays (same operations)."""
+    P, Vj, Rj = stacked
+    radius = params.disc_radius_m + Rj
     px, py = P[:, 0] - pos[0], P[:, 1] - pos[1]
     c = px * px + py * py - radius * radius
     best = math.inf
@@ -306,7 +314,8 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         rules[ob.ident] = rule
     cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
-                       margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend)
+                       margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
+                       stacked=plan.stacked)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"

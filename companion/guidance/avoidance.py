@@ -244,7 +244,7 @@ _REDUNDANT_SLACK_MPS = 1e-6    # a screened-out row holds with this much to spar
 
 def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                       obstacles: Sequence[Obstacle], *, radial: frozenset[str], horizon_s: float, margin_m: float,
-                      max_speed_mps: float) -> np.ndarray:
+                      max_speed_mps: float, stacked=None) -> np.ndarray:
     """Mask (k,) of the contacts :func:`avoid_cones` may leave out: exactly the same answer without them.
 
     A contact is left out only if its :func:`cone_row` is, for certain, the cut-off half-plane
@@ -259,10 +259,14 @@ def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray
     falls back to every contact, these included, as before). Physically: at any speed we can reach,
     the range to that contact cannot close to its disc within the horizon. The branch tests are the
     same float operations as cone_row's; the one hypot (centres apart) is screened _TIE_MPS wide.
+    ``stacked``: (pos (k, 2), vel (k, 2), disc radius (k,)) of the obstacles if the caller has them.
     """
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
-    R = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float) + margin_m
+    if stacked is None:
+        stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float),
+                   np.array([ob.vel_ned_mps for ob in obstacles], dtype=float),
+                   np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
+    P, Vj, Rj = stacked
+    R = own_disc_radius_m + Rj + margin_m
     px, py = P[:, 0] - own_pos_ned_m[0], P[:, 1] - own_pos_ned_m[1]
     dist = np.hypot(px, py)
     wx, wy = desired_vel_ned_mps[0] - Vj[:, 0], desired_vel_ned_mps[1] - Vj[:, 1]
@@ -326,7 +330,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                 obstacles: Sequence[Obstacle], *, sides: dict[str, Side | None], radial: frozenset[str] = frozenset(),
                 departure_cost: dict[str, float] | None = None, horizon_s: float, h_s: float, margin_m: float,
                 max_speed_mps: float,
-                backend: Backend = "daqp") -> ConeAvoidance:
+                backend: Backend = "daqp", stacked=None) -> ConeAvoidance:
     """min ||V - U'||^2 subject to one cone half-plane per contact and the speed octagon.
 
     ``sides``: the side asked for per contact (None or missing: the nearer edge); ``radial``:
@@ -340,7 +344,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     everyone = obstacles
     if len(obstacles) >= VECTOR_MIN_CONTACTS:
         far = redundant_cutoffs(U, own_pos_ned_m, own_disc_radius_m, obstacles, radial=radial, horizon_s=horizon_s,
-                                margin_m=margin_m, max_speed_mps=max_speed_mps)
+                                margin_m=margin_m, max_speed_mps=max_speed_mps, stacked=stacked)
         if far.any():
             obstacles = [ob for ob, f in zip(obstacles, far) if not f]
     rows: list[ConeRow] = []

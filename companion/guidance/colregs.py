@@ -359,7 +359,7 @@ def _classify(settings: ColregsSettings, own_pos: np.ndarray, own_vel: np.ndarra
 def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.ndarray,
            own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle], t_s: float,
            *, own_disc_radius_m: float = 0.0, act_time_s: float = 0.0,
-           own_max_speed_mps: float = math.inf) -> tuple[dict[str, Role], ColregsMemory]:
+           own_max_speed_mps: float = math.inf, stacked=None) -> tuple[dict[str, Role], ColregsMemory]:
     """Roles of own vessel toward every obstacle, and the memory for the next cycle.
 
     A contact with risk of collision (rule 7) is classified once (13 before 14 before 15) and
@@ -370,6 +370,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     the give-way vessel is not acting in time for our hull to keep clear), and at once when
     overtaken by a vessel faster than ``own_max_speed_mps`` (no speed of ours lets it pass
     clear; only getting out of its path does). Defaults: neither (the paper's rule layer).
+    ``stacked``: (pos (k, 2), vel (k, 2), disc radius (k,)) of the obstacles if the caller has them.
     """
     own_pos = np.asarray(own_pos_ned_m, float)
     own_vel = np.asarray(own_vel_ned_mps, float)
@@ -380,7 +381,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         if len(set(idents)) == len(idents):  # (a repeated ident: the scalar loop, last one wins)
             roles = dict.fromkeys(idents, "none")
             obstacles = [obstacles[i] for i in _maybe_roled(settings, memory, own_pos, own_vel, own_disc_radius_m,
-                                                             obstacles)]
+                                                             obstacles, stacked)]
     for ob in obstacles:
         roles[ob.ident] = "none"
         if not settings.enabled or ob.speed_mps < settings.static_speed_mps:
@@ -410,15 +411,18 @@ _SCREEN_TIE = 1e-9         # m, m/s: numpy's hypot and math's may round 1 ulp ap
 
 
 def _maybe_roled(settings: ColregsSettings, memory: ColregsMemory, own_pos: np.ndarray, own_vel: np.ndarray,
-                 own_disc_radius_m: float, obstacles: Sequence[Obstacle]) -> np.ndarray:
+                 own_disc_radius_m: float, obstacles: Sequence[Obstacle], stacked=None) -> np.ndarray:
     """Indices (ascending) of the contacts the loop of :func:`assess` may give a role: those it
     remembers, and those neither static nor free of rule 7 risk. The others get "none" from the
     loop for certain: rule 7's tcpa is the same arithmetic here (exact), and its clearance and the
     static speed are screened _SCREEN_TIE wide, so a contact on either threshold is kept and the
     loop decides it."""
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    V = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
-    radii = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    if stacked is None:
+        stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float),
+                   np.array([ob.vel_ned_mps for ob in obstacles], dtype=float),
+                   np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
+    P, V, Rj = stacked
+    radii = own_disc_radius_m + Rj
     rx, ry = P[:, 0] - float(own_pos[0]), P[:, 1] - float(own_pos[1])
     vx, vy = V[:, 0] - float(own_vel[0]), V[:, 1] - float(own_vel[1])
     vv = vx * vx + vy * vy
