@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+import numba
 import numpy as np
 
 from companion.control.allocation import AllocationResult, Allocator
@@ -201,22 +202,36 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
 
 
 def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, stacked) -> float:
-    """min over obstacles (stacked arrays) and own velocities of risk.time_to_contact_s, on arrays (same operations)."""
+    """min over obstacles (stacked arrays) and own velocities of risk.time_to_contact_s (compiled, same operations)."""
     P, Vj, Rj = stacked
-    radius = params.disc_radius_m + Rj
-    px, py = P[:, 0] - pos[0], P[:, 1] - pos[1]
-    c = px * px + py * py - radius * radius
+    (v1n, v1e), (v2n, v2e) = own_vels
+    return _least_ttc(P, Vj, Rj, float(params.disc_radius_m), float(pos[0]), float(pos[1]), float(v1n), float(v1e),
+                      float(v2n), float(v2e))
+
+
+@numba.njit(cache=True)
+def _least_ttc(P, Vj, Rj, own_R, pn, pe, v1n, v1e, v2n, v2e):  # pragma: no cover (compiled)
+    """risk.time_to_contact_s for every obstacle and both own velocities, its operations in its order; the least."""
     best = math.inf
-    if np.any(c <= 0.0):
-        return 0.0
-    for v in own_vels:
-        vx, vy = Vj[:, 0] - v[0], Vj[:, 1] - v[1]
-        a = vx * vx + vy * vy
-        b = px * vx + py * vy
-        disc = b * b - a * c
-        ok = (a >= 1e-12) & (b < 0.0) & (disc >= 0.0)
-        if np.any(ok):
-            best = min(best, float(((-b[ok] - np.sqrt(disc[ok])) / a[ok]).min()))
+    for i in range(P.shape[0]):
+        radius = own_R + Rj[i]
+        px, py = P[i, 0] - pn, P[i, 1] - pe
+        c = px * px + py * py - radius * radius
+        if c <= 0.0:
+            return 0.0
+        for k in range(2):
+            vx = Vj[i, 0] - (v1n if k == 0 else v2n)
+            vy = Vj[i, 1] - (v1e if k == 0 else v2e)
+            a = vx * vx + vy * vy
+            b = px * vx + py * vy
+            if a < 1e-12 or b >= 0.0:
+                continue
+            disc = b * b - a * c
+            if disc < 0.0:
+                continue
+            t = (-b - math.sqrt(disc)) / a
+            if t < best:
+                best = t
     return best
 
 

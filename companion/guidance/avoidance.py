@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from companion.obstacle import Obstacle
@@ -266,26 +267,44 @@ def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray
                    np.array([ob.vel_ned_mps for ob in obstacles], dtype=float),
                    np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
     P, Vj, Rj = stacked
-    R = own_disc_radius_m + Rj + margin_m
-    px, py = P[:, 0] - own_pos_ned_m[0], P[:, 1] - own_pos_ned_m[1]
-    dist = np.hypot(px, py)
-    wx, wy = desired_vel_ned_mps[0] - Vj[:, 0], desired_vel_ned_mps[1] - Vj[:, 1]
-    cx, cy = wx - px / horizon_s, wy - py / horizon_s
-    dot1 = cx * px + cy * py
-    cc = cx * cx + cy * cy
-    cutoff = (dot1 < 0.0) & (dot1 * dot1 > R * R * cc) & (dist > R + 1e-9 + _TIE_MPS * np.maximum(1.0, dist))
-    cutoff &= cc >= (R / horizon_s) ** 2 * (1.0 + 1e-12) + 1e-300   # not inside (and |c| > 1e-12)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.sqrt(cc)
-        nx, ny = cx / n, cy / n
-        lo = nx * Vj[:, 0] + ny * Vj[:, 1] + (nx * (px + R * nx) + ny * (py + R * ny)) / horizon_s
-    far = cutoff & (-max_speed_mps * _OCT_VERTEX * (1.0 + 1e-12) >= lo + _REDUNDANT_SLACK_MPS)
+    far = _redundant_cutoff_kernel(P, Vj, Rj, float(own_disc_radius_m), float(own_pos_ned_m[0]),
+                                   float(own_pos_ned_m[1]), float(desired_vel_ned_mps[0]),
+                                   float(desired_vel_ned_mps[1]), float(horizon_s), float(margin_m),
+                                   float(max_speed_mps))
     if radial:
         far &= np.array([ob.ident not in radial for ob in obstacles])
     return far
 
 
 _TIE_MPS = 1e-9
+
+
+@numba.njit(cache=True)
+def _redundant_cutoff_kernel(P, Vj, Rj, own_R, own_n, own_e, Un, Ue, horizon_s, margin_m,
+                             max_speed_mps):  # pragma: no cover (compiled)
+    """The screen of :func:`redundant_cutoffs`, contact by contact (cone_row's operations in its order)."""
+    k = P.shape[0]
+    far = np.zeros(k, dtype=np.bool_)
+    floor = -max_speed_mps * _OCT_VERTEX * (1.0 + 1e-12)
+    for i in range(k):
+        R = own_R + Rj[i] + margin_m
+        px, py = P[i, 0] - own_n, P[i, 1] - own_e
+        dist = math.hypot(px, py)
+        if not dist > R + 1e-9 + _TIE_MPS * max(1.0, dist):
+            continue
+        wx, wy = Un - Vj[i, 0], Ue - Vj[i, 1]
+        cx, cy = wx - px / horizon_s, wy - py / horizon_s
+        dot1 = cx * px + cy * py
+        cc = cx * cx + cy * cy
+        if not (dot1 < 0.0 and dot1 * dot1 > R * R * cc):
+            continue
+        if not cc >= (R / horizon_s) ** 2 * (1.0 + 1e-12) + 1e-300:   # not inside (and |c| > 1e-12)
+            continue
+        n = math.sqrt(cc)
+        nx, ny = cx / n, cy / n
+        lo = nx * Vj[i, 0] + ny * Vj[i, 1] + (nx * (px + R * nx) + ny * (py + R * ny)) / horizon_s
+        far[i] = floor >= lo + _REDUNDANT_SLACK_MPS
+    return far
 
 
 MAX_SIDE_CHOICES = 3            # 3^3 QPs of two variables at most

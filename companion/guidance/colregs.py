@@ -422,21 +422,32 @@ def _maybe_roled(settings: ColregsSettings, memory: ColregsMemory, own_pos: np.n
                    np.array([ob.vel_ned_mps for ob in obstacles], dtype=float),
                    np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
     P, V, Rj = stacked
-    radii = own_disc_radius_m + Rj
-    rx, ry = P[:, 0] - float(own_pos[0]), P[:, 1] - float(own_pos[1])
-    vx, vy = V[:, 0] - float(own_vel[0]), V[:, 1] - float(own_vel[1])
-    vv = vx * vx + vy * vy
-    moving = vv >= 1e-12
-    tcpa = np.zeros(len(obstacles))
-    tcpa[moving] = -(rx[moving] * vx[moving] + ry[moving] * vy[moving]) / vv[moving]
-    t = np.maximum(tcpa, 0.0)
-    dcpa = np.hypot(rx + vx * t, ry + vy * t)
-    risk = (tcpa > 0.0) & (tcpa <= settings.risk_tcpa_s) & (dcpa - radii < settings.risk_clearance_m + _SCREEN_TIE)
-    not_static = np.hypot(V[:, 0], V[:, 1]) >= settings.static_speed_mps - _SCREEN_TIE
-    keep = risk & not_static
+    keep = _risk_screen(P, V, Rj, float(own_disc_radius_m), float(own_pos[0]), float(own_pos[1]), float(own_vel[0]),
+                        float(own_vel[1]), float(settings.risk_tcpa_s), float(settings.risk_clearance_m),
+                        float(settings.static_speed_mps))
     if memory.contacts:
         keep |= np.array([ob.ident in memory.contacts for ob in obstacles])
     return np.flatnonzero(keep)
+
+
+@numba.njit(cache=True)
+def _risk_screen(P, V, Rj, own_R, own_n, own_e, own_vn, own_ve, risk_tcpa_s, risk_clearance_m,
+                 static_speed_mps):  # pragma: no cover (compiled)
+    """The screen of :func:`_maybe_roled` contact by contact: moving (not static) and rule 7 not ruled
+    out (cpa's operations in its order; the hypot-based tests _SCREEN_TIE wide)."""
+    k = P.shape[0]
+    keep = np.zeros(k, dtype=np.bool_)
+    for i in range(k):
+        if not math.hypot(V[i, 0], V[i, 1]) >= static_speed_mps - _SCREEN_TIE:
+            continue
+        rx, ry = P[i, 0] - own_n, P[i, 1] - own_e
+        vx, vy = V[i, 0] - own_vn, V[i, 1] - own_ve
+        vv = vx * vx + vy * vy
+        tcpa = 0.0 if vv < 1e-12 else -(rx * vx + ry * vy) / vv
+        if not (0.0 < tcpa <= risk_tcpa_s):
+            continue
+        keep[i] = math.hypot(rx + vx * tcpa, ry + vy * tcpa) - (own_R + Rj[i]) < risk_clearance_m + _SCREEN_TIE
+    return keep
 
 
 _PAST_RELATIVE_SPEED_MPS = 0.05  # below this the pair moves as one: stalled, or running alongside
