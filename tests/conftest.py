@@ -25,10 +25,17 @@ def pytest_configure(config):
     rk4_step(model, z, z, z, 0.05)
     state_derivative(model, z, z, z)
     rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
-    from companion.guidance.colregs import _alteration_search  # the COLREGs alteration search (compiled)
+    from companion.guidance.avoidance import redundant_cutoffs
+    from companion.guidance.colregs import _alteration_search, _risk_screen  # compiled guidance kernels
+    from companion.pilot import _least_ttc
 
     for side, astern in ((1, True), (-1, False)):
         _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)
+    P, V, R = np.ones((2, 2)), np.zeros((2, 2)), np.ones(2)
+    _risk_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 60.0, 3.0, 0.05)
+    _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
+    redundant_cutoffs(np.zeros(2), np.zeros(2), 1.0, [], radial=frozenset(), horizon_s=25.0, margin_m=1.0,
+                      max_speed_mps=0.5, stacked=(P, V, R))
 
 
 @pytest.fixture(scope="session")
