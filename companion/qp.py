@@ -58,7 +58,7 @@ def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray | None = None, lo: np.n
     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
         x, status = np.full(n, np.nan), "failed"
     us = (time.perf_counter() - t0) * 1e6
-    if status == "optimal" and not np.all(np.isfinite(x)):
+    if status == "optimal" and not np.isfinite(x).all():
         status = "failed"
     return QpResult(x, status, us, backend)
 

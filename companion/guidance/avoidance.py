@@ -76,7 +76,7 @@ def avoid(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_r
     g = -2.0 * np.asarray(desired_vel_ned_mps, dtype=float)
     res = solve_qp(H, g, A, lo, hi, backend=backend)
     if res.ok:
-        active = int(np.sum(A_obs @ res.x - lo_obs < 1e-7)) if len(obstacles) else 0
+        active = int(np.count_nonzero(A_obs @ res.x - lo_obs < 1e-7)) if len(obstacles) else 0
         return AvoidanceResult(res.x, res.status, False, active, res.solve_us)
     return _least_violation(H, g, A_obs, lo_obs, _OCT, max_speed_mps, backend, res.status, res.solve_us)
 
@@ -398,7 +398,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
         return res, A, lo
 
     def active_rows(res, A, lo) -> int:
-        return int(np.sum(A[:k] @ res.x - lo[:k] < 1e-7)) if (res.ok and k) else 0
+        return int(np.count_nonzero(A[:k] @ res.x - lo[:k] < 1e-7)) if (res.ok and k) else 0
 
     # Every contact that bites (at most MAX_SIDE_CHOICES, in list order) offers its other half-
     # planes too: the other leg, or both legs where the cut-off disc was nearer. The least cost
