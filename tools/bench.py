@@ -223,12 +223,29 @@ def ratios(result: dict) -> dict:
     }
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel before anything is timed: a first call's
+    compile would otherwise land inside one figure (the world's RK4 inside the real-time factor)."""
+    from sim_bridge.world import initial_world, models_for, step_world, step_world_previous
+    from tools.run_scenario import obstacles_for
+    scenario = load_scenario("config/scenarios/paper_case2.toml")
+    models, world = models_for(scenario), initial_world(scenario)
+    step_world(models, world, {}, 0.05)
+    step_world_previous(models, world, {}, 0.05)
+    bench_step(3, np.random.default_rng(0))
+    p = PilotParams.build(load_settings(), load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+    ship = world.ships[0]
+    many = [replace(ob, ident=f"{ob.ident}.{i}") for i in range(5) for ob in obstacles_for(world, ship.name)]
+    pilot_step(p, PilotMemory(), ship.eta, ship.nu, many, np.array([0.0, 0.0]), 0.0)   # 15: the array screens
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (about 1 minute)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     n = 1000 if args.quick else 5000
+    warm_up()
     rng = np.random.default_rng(2024)
     result = {
         "qp_us": bench_qp(n, rng),
