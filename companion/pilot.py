@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+import numba
 import numpy as np
 
 from companion.control.allocation import AllocationResult, Allocator
@@ -113,6 +114,14 @@ class VelocityPlan:
     obstacles: Sequence[Obstacle]        # those within sensing range
     margin_m: float                      # separation the QP keeps in this band
     time_to_contact_s: float = math.inf  # least over the contacts (trigger "risk" only)
+    stacked: tuple | None = None         # (pos (k, 2), vel (k, 2), disc radius (k,)) of obstacles, when many
+
+
+def stack_obstacles(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pos_ned_m (k, 2), vel_ned_mps (k, 2), disc_radius_m (k,)) of the obstacles, for the array screens."""
+    return (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
+            np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
+            np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
 
 
 def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel_ned_mps: np.ndarray,
@@ -121,8 +130,9 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     g = params.settings.guidance
     pos = eta[:2]
     many = len(obstacles) >= VECTOR_MIN_CONTACTS
+    stacked = None
     if many:
-        in_range, nid, d = _in_range_many(params, pos, obstacles)
+        in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
     else:
         in_range, nid, d = [], None, math.inf
         for ob in obstacles:  # one pass: range filter and nearest, each separation computed once
@@ -136,7 +146,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     risk = g.trigger == "risk"
     ttc = math.inf
     if risk and many and in_range:
-        ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), in_range)
+        ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
     elif risk:
         for ob in in_range:
             radii = params.disc_radius_m + ob.disc_radius_m
@@ -149,14 +159,14 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, float(eta[2]),
                                  in_range, t_s, own_disc_radius_m=params.disc_radius_m,
                                  act_time_s=params.band_time_s if risk else 0.0,
-                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf)
+                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked)
     U_biased = U
     if mode in ("colregs", "emergency"):
         U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, vel_ned_mps, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=g.method == "velocity_obstacle")
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
-    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc)
+    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked)
 
 
 # From this many contacts on, the per-contact loops of a step run over numpy arrays. Same results: the
@@ -168,9 +178,9 @@ _TIE = 1e-9
 
 
 def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obstacle]):
-    """(in range, nearest ident, its separation) as the scalar loop of plan_velocity gives them."""
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    R = np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    """(in range, nearest ident, its separation) as the scalar loop of plan_velocity gives them, and the
+    stacked arrays of those in range."""
+    P, V, R = stack_obstacles(obstacles)
     sep = np.hypot(pos[0] - P[:, 0], pos[1] - P[:, 1]) - (params.disc_radius_m + R)
     rng = params.settings.guidance.sensing_range_m
     tie = _TIE * max(1.0, abs(rng))
@@ -180,7 +190,7 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
                                       obstacles[i].disc_radius_m) <= rng
     idx = np.flatnonzero(inside)
     if not len(idx):
-        return [], None, math.inf
+        return [], None, math.inf, None
     in_range = [obstacles[i] for i in idx]
     low = sep[idx].min()
     nid, d = None, math.inf
@@ -188,27 +198,40 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
         s_i = disc_separation_m(pos, params.disc_radius_m, obstacles[i].pos_ned_m, obstacles[i].disc_radius_m)
         if s_i < d:
             nid, d = obstacles[i].ident, s_i
-    return in_range, nid, d
+    return in_range, nid, d, (P[idx], V[idx], R[idx])
 
 
-def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, obstacles: Sequence[Obstacle]) -> float:
-    """min over obstacles and own velocities of risk.time_to_contact_s, on arrays (same operations)."""
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
-    radius = params.disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
-    px, py = P[:, 0] - pos[0], P[:, 1] - pos[1]
-    c = px * px + py * py - radius * radius
+def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, stacked) -> float:
+    """min over obstacles (stacked arrays) and own velocities of risk.time_to_contact_s (compiled, same operations)."""
+    P, Vj, Rj = stacked
+    (v1n, v1e), (v2n, v2e) = own_vels
+    return _least_ttc(P, Vj, Rj, float(params.disc_radius_m), float(pos[0]), float(pos[1]), float(v1n), float(v1e),
+                      float(v2n), float(v2e))
+
+
+@numba.njit(cache=True)
+def _least_ttc(P, Vj, Rj, own_R, pn, pe, v1n, v1e, v2n, v2e):  # pragma: no cover (compiled)
+    """risk.time_to_contact_s for every obstacle and both own velocities, its operations in its order; the least."""
     best = math.inf
-    if np.any(c <= 0.0):
-        return 0.0
-    for v in own_vels:
-        vx, vy = Vj[:, 0] - v[0], Vj[:, 1] - v[1]
-        a = vx * vx + vy * vy
-        b = px * vx + py * vy
-        disc = b * b - a * c
-        ok = (a >= 1e-12) & (b < 0.0) & (disc >= 0.0)
-        if np.any(ok):
-            best = min(best, float(((-b[ok] - np.sqrt(disc[ok])) / a[ok]).min()))
+    for i in range(P.shape[0]):
+        radius = own_R + Rj[i]
+        px, py = P[i, 0] - pn, P[i, 1] - pe
+        c = px * px + py * py - radius * radius
+        if c <= 0.0:
+            return 0.0
+        for k in range(2):
+            vx = Vj[i, 0] - (v1n if k == 0 else v2n)
+            vy = Vj[i, 1] - (v1e if k == 0 else v2e)
+            a = vx * vx + vy * vy
+            b = px * vx + py * vy
+            if a < 1e-12 or b >= 0.0:
+                continue
+            disc = b * b - a * c
+            if disc < 0.0:
+                continue
+            t = (-b - math.sqrt(disc)) / a
+            if t < best:
+                best = t
     return best
 
 
@@ -311,7 +334,8 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         rules[ob.ident] = rule
     cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
-                       margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend)
+                       margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
+                       stacked=plan.stacked)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"
