@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Sequence
 
+import numba
 import numpy as np
 
 from companion.obstacle import Obstacle
@@ -79,7 +80,7 @@ def avoid(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_r
     g = -2.0 * np.asarray(desired_vel_ned_mps, dtype=float)
     res = solve_qp(H, g, A, lo, hi, backend=backend)
     if res.ok:
-        active = int(np.sum(A_obs @ res.x - lo_obs < 1e-7)) if len(obstacles) else 0
+        active = int(np.count_nonzero(A_obs @ res.x - lo_obs < 1e-7)) if len(obstacles) else 0
         return AvoidanceResult(res.x, res.status, False, active, res.solve_us)
     zone = np.array([is_zone_ident(ob.ident) for ob in obstacles], dtype=bool)
     if zone.any() and not zone.all():
@@ -292,7 +293,7 @@ _REDUNDANT_SLACK_MPS = 1e-6    # a screened-out row holds with this much to spar
 
 def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                       obstacles: Sequence[Obstacle], *, radial: frozenset[str], horizon_s: float, margin_m: float,
-                      max_speed_mps: float) -> np.ndarray:
+                      max_speed_mps: float, stacked=None) -> np.ndarray:
     """Mask (k,) of the contacts :func:`avoid_cones` may leave out: exactly the same answer without them.
 
     A contact is left out only if its :func:`cone_row` is, for certain, the cut-off half-plane
@@ -307,29 +308,51 @@ def redundant_cutoffs(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray
     falls back to every contact, these included, as before). Physically: at any speed we can reach,
     the range to that contact cannot close to its disc within the horizon. The branch tests are the
     same float operations as cone_row's; the one hypot (centres apart) is screened _TIE_MPS wide.
+    ``stacked``: (pos (k, 2), vel (k, 2), disc radius (k,)) of the obstacles if the caller has them.
     """
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    Vj = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
-    R = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float) + margin_m
-    px, py = P[:, 0] - own_pos_ned_m[0], P[:, 1] - own_pos_ned_m[1]
-    dist = np.hypot(px, py)
-    wx, wy = desired_vel_ned_mps[0] - Vj[:, 0], desired_vel_ned_mps[1] - Vj[:, 1]
-    cx, cy = wx - px / horizon_s, wy - py / horizon_s
-    dot1 = cx * px + cy * py
-    cc = cx * cx + cy * cy
-    cutoff = (dot1 < 0.0) & (dot1 * dot1 > R * R * cc) & (dist > R + 1e-9 + _TIE_MPS * np.maximum(1.0, dist))
-    cutoff &= cc >= (R / horizon_s) ** 2 * (1.0 + 1e-12) + 1e-300   # not inside (and |c| > 1e-12)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.sqrt(cc)
-        nx, ny = cx / n, cy / n
-        lo = nx * Vj[:, 0] + ny * Vj[:, 1] + (nx * (px + R * nx) + ny * (py + R * ny)) / horizon_s
-    far = cutoff & (-max_speed_mps * _OCT_VERTEX * (1.0 + 1e-12) >= lo + _REDUNDANT_SLACK_MPS)
+    if stacked is None:
+        stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float),
+                   np.array([ob.vel_ned_mps for ob in obstacles], dtype=float),
+                   np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
+    P, Vj, Rj = stacked
+    far = _redundant_cutoff_kernel(P, Vj, Rj, float(own_disc_radius_m), float(own_pos_ned_m[0]),
+                                   float(own_pos_ned_m[1]), float(desired_vel_ned_mps[0]),
+                                   float(desired_vel_ned_mps[1]), float(horizon_s), float(margin_m),
+                                   float(max_speed_mps))
     if radial:
         far &= np.array([ob.ident not in radial for ob in obstacles])
     return far
 
 
 _TIE_MPS = 1e-9
+
+
+@numba.njit(cache=True)
+def _redundant_cutoff_kernel(P, Vj, Rj, own_R, own_n, own_e, Un, Ue, horizon_s, margin_m,
+                             max_speed_mps):  # pragma: no cover (compiled)
+    """The screen of :func:`redundant_cutoffs`, contact by contact (cone_row's operations in its order)."""
+    k = P.shape[0]
+    far = np.zeros(k, dtype=np.bool_)
+    floor = -max_speed_mps * _OCT_VERTEX * (1.0 + 1e-12)
+    for i in range(k):
+        R = own_R + Rj[i] + margin_m
+        px, py = P[i, 0] - own_n, P[i, 1] - own_e
+        dist = math.hypot(px, py)
+        if not dist > R + 1e-9 + _TIE_MPS * max(1.0, dist):
+            continue
+        wx, wy = Un - Vj[i, 0], Ue - Vj[i, 1]
+        cx, cy = wx - px / horizon_s, wy - py / horizon_s
+        dot1 = cx * px + cy * py
+        cc = cx * cx + cy * cy
+        if not (dot1 < 0.0 and dot1 * dot1 > R * R * cc):
+            continue
+        if not cc >= (R / horizon_s) ** 2 * (1.0 + 1e-12) + 1e-300:   # not inside (and |c| > 1e-12)
+            continue
+        n = math.sqrt(cc)
+        nx, ny = cx / n, cy / n
+        lo = nx * Vj[i, 0] + ny * Vj[i, 1] + (nx * (px + R * nx) + ny * (py + R * ny)) / horizon_s
+        far[i] = floor >= lo + _REDUNDANT_SLACK_MPS
+    return far
 
 
 MAX_SIDE_CHOICES = 3            # 3^3 QPs of two variables at most
@@ -378,7 +401,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                 obstacles: Sequence[Obstacle], *, sides: dict[str, Side | None], radial: frozenset[str] = frozenset(),
                 departure_cost: dict[str, float] | None = None, horizon_s: float, h_s: float, margin_m: float,
                 max_speed_mps: float,
-                backend: Backend = "daqp") -> ConeAvoidance:
+                backend: Backend = "daqp", stacked=None) -> ConeAvoidance:
     """min ||V - U'||^2 subject to one cone half-plane per contact and the speed octagon.
 
     ``sides``: the side asked for per contact (None or missing: the nearer edge); ``radial``:
@@ -392,7 +415,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     everyone = obstacles
     if len(obstacles) >= VECTOR_MIN_CONTACTS:
         far = redundant_cutoffs(U, own_pos_ned_m, own_disc_radius_m, obstacles, radial=radial, horizon_s=horizon_s,
-                                margin_m=margin_m, max_speed_mps=max_speed_mps)
+                                margin_m=margin_m, max_speed_mps=max_speed_mps, stacked=stacked)
         if far.any():
             obstacles = [ob for ob, f in zip(obstacles, far) if not f]
     rows: list[ConeRow] = []
@@ -427,7 +450,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
         return res, A, lo
 
     def active_rows(res, A, lo) -> int:
-        return int(np.sum(A[:k] @ res.x - lo[:k] < 1e-7)) if (res.ok and k) else 0
+        return int(np.count_nonzero(A[:k] @ res.x - lo[:k] < 1e-7)) if (res.ok and k) else 0
 
     # Every contact that bites (at most MAX_SIDE_CHOICES, in list order) offers its other half-
     # planes too: the other leg, or both legs where the cut-off disc was nearer. The least cost

@@ -103,27 +103,28 @@ def test_that_ardurover_follows_the_companions_guided_velocity_targets_through_a
                                       first_instance=2))
 
 
-@pytest.mark.slow  # 3 of 5 consecutive runs passed: the fourth was cut by the machine's load, the fifth dithered
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
-    """With config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for
-    ArduRover's velocity-following error, d_CR 6 m): 3 consecutive passes at 10x, min separation 0.99, 1.45 and
-    1.47 m; then craft2 dithered 300 s before the static craft3 (emergency <-> COLREGs, ArduRover's GUIDED
-    velocity trails the commanded one by 8-10 s). Before, with the defaults: -2.14 m, -1.25 m, or a boat
-    orbiting its goal in GUIDED. README "With real ArduRover SITL"."""
+    """config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for ArduRover's
+    velocity-following error, d_CR 6 m) on rudder_throttle.parm: 6 consecutive passes at 10x, min separation
+    2.10-2.28 m, arrivals craft1 131-143 s, craft2 198-238 s, 83-160 s wall on the shared machine (45-87 s CPU
+    for all processes). Before, with the defaults: -2.14 m, -1.25 m, or a boat orbiting its goal in GUIDED.
+    README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
 
 
 @pytest.mark.slow
 def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
-    """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, and on a loaded 2-core
-    machine it falls behind a faster autopilot. Measured: PASS at 10x on a quiet machine (min separation
-    1.56 m, arrivals 240.7 / 221.0 s, 97 s wall); no arrival at 5x and at 10x with the machine loaded."""
+    """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, with
+    config/ardupilot/companion_actuators.toml (no GUIDED margins: with them the boats deadlocked near their
+    starts). Measured: PASS, min separation 0.75 m, arrivals 147.5 / 141.2 s, 109 s wall (47 s CPU)."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=3.0, output="actuators", quiet=True), tmp_path,
           2, handbacks=False)
 
 
 @pytest.mark.slow
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
+    """Measured: PASS, min separation 0.55 m, all four arrived (80.7-224.3 s), takeovers = hand-backs 9,
+    281 s wall at 10x on the shared machine (139 s CPU); with the day's earlier parm 2.42 m, 12 / 12, 410 s."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
