@@ -302,6 +302,9 @@ class Node:
         if self._check_position(self.clock()):
             self.stats.count("no_position")
             return None
+        if self.static.reading_fence:   # the autopilot's fence is on its way: do not steer without it
+            self.stats.count("reading_fence")
+            return None
         wall0 = time.perf_counter()
         eta, nu = state
         self.tracker.set_own(eta[:2], body_to_ned(nu[:2], eta[2]), self.options.disc_radius_m)   # the cap's ranking

@@ -43,6 +43,15 @@ class StaticWorld:
     def zones(self) -> tuple[Zone, ...]:
         return self.hazard_zones + self.fence_zones
 
+    @property
+    def reading_fence(self) -> bool:
+        """The autopilot has said it holds a fence (a count > 0) and the first download of it is under
+        way: the node does not steer until it is in (or the download fails). An autopilot that never
+        answers the fence list is not waited for."""
+        d = self.download
+        return (d is not None and self.fence_items is None and not d.failed and not d.done
+                and d.count is not None and d.count > 0)
+
     def set_home(self, home: Home) -> None:
         """The local origin is known: read the hazards in NED around it."""
         if self.home is not None:

@@ -27,6 +27,10 @@ def check(name: str, out: Path, speedup: float) -> dict:
         # the zones came over the mission protocol: as many as the scenario has, none failed
         assert world["zones"] == len(scenario.zones) and world["fence_downloads"] >= 1, (v.name, world)
         assert world["fence_failures"] == 0
+        log = (out / f"{v.name}.log").read_text().splitlines()
+        fence_at = next(i for i, line in enumerate(log) if "fence: " in line)
+        guided_at = next(i for i, line in enumerate(log) if "autopilot mode" in line and line.endswith("-> 15"))
+        assert fence_at < guided_at, log[:12]   # it took GUIDED (steered) only with the fence in
         assert s["vessels"][v.name]["arrived"], (v.name, s["vessels"][v.name])
     assert s["groundings"] == 0 and s["min_zone_clearance_m"] >= 0.0, s["min_zone_clearance_m"]
     assert s["min_separation_m"] >= 0.0 and passed(s)

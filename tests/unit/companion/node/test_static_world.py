@@ -53,3 +53,40 @@ def test_that_hazards_are_read_once_the_origin_is_known(tmp_path):
     assert len(w.zones) == 1 and w.fence_request(0.0, _Mav(), 1) is None
     wp, shore = w.steer(np.array([0.0, 1.0]), np.array([-30.0, 0.0]), 3.5, 4.5, 3.5, 5.0)
     assert np.allclose(wp, [-30.0, 0.0]) and len(shore) == 0   # clear line, nothing within 5 m
+
+
+def test_that_the_node_waits_for_a_fence_the_autopilot_says_it_has_but_not_for_one_that_never_answers():
+    mav = _Mav()
+    w = StaticWorld(None, log=lambda t: None)
+    w.set_home(HOME)
+    w.fence_request(0.0, mav, 1)
+    assert not w.reading_fence                       # no answer yet: an autopilot without fences is not waited for
+    items = fence_from_zones([BAY], HOME)
+    w.on_count(len(items))
+    assert w.reading_fence                           # it has one: wait for it
+    for it in items:
+        w.fence_request(0.1, mav, 1)
+        w.on_item(mav.mission_item_int_encode(255, 196, it.seq, 0, it.command, 0, 1, it.param1, 0, 0, 0,
+                                              int(round(it.lat_deg * 1e7)), int(round(it.lon_deg * 1e7)), 0, 1))
+    assert not w.reading_fence                       # all items in
+    w.fence_request(0.2, mav, 1)                     # the ack
+    assert len(w.zones) == 1 and not w.reading_fence
+    # A re-read (every 30 s) keeps the zones it has: no waiting then.
+    w.fence_request(31.0, mav, 1)
+    w.on_count(len(items))
+    assert not w.reading_fence
+    # An empty fence: nothing to wait for.
+    e = StaticWorld(None, log=lambda t: None)
+    e.set_home(HOME)
+    e.fence_request(0.0, mav, 1)
+    e.on_count(0)
+    assert not e.reading_fence
+    # A fence whose items never come: the download fails after its retries and the wait ends.
+    f = StaticWorld(None, log=lambda t: None)
+    f.set_home(HOME)
+    f.fence_request(0.0, mav, 1)
+    f.on_count(3)
+    assert f.reading_fence
+    for k in range(1, 20):
+        f.fence_request(2.0 * k, mav, 1)
+    assert not f.reading_fence and f.counters["fence_failures"] == 1
