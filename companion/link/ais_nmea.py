@@ -63,6 +63,7 @@ class AisPosition:
     cog_rad: float | None
     heading_rad: float | None
     utc_second: int | None
+    accurate: bool = True            # position accuracy bit: 1 = high (<= 10 m), 0 = low (> 10 m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,7 +98,8 @@ def position_of(msg, own_ship: bool) -> AisPosition:
     heading_rad = None if heading is None or int(heading) >= 360 else math.radians(int(heading))
     second = getattr(msg, "second", None)
     utc_second = None if second is None or int(second) >= SECOND_NOT_AVAILABLE else int(second)
-    return AisPosition(int(msg.mmsi), t, own_ship, lat, lon, sog, cog, heading_rad, utc_second)
+    return AisPosition(int(msg.mmsi), t, own_ship, lat, lon, sog, cog, heading_rad, utc_second,
+                       bool(getattr(msg, "accuracy", True)))
 
 
 def static_of(msg, own_ship: bool) -> AisStatic | None:
@@ -268,4 +270,4 @@ def contact_of(p: AisPosition, dimensions_m: tuple[int, int, int, int] | None, s
     else:
         offset, r = np.zeros(2), settings.ais_default_hull_radius_m
     return AisContact(p.mmsi, p.lat_deg, p.lon_deg, p.heading_rad, vel, cov, offset, r,
-                      r + settings.ais_safety_margin_m, age_s, clamped)
+                      r + settings.ais_safety_margin_m, age_s, clamped, p.accurate)

@@ -54,6 +54,7 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_FRAMES_GLOBAL = {0, 3, 5, 6, 10, 11}     # GLOBAL, GLOBAL_RELATIVE_ALT and their _INT/TERRAIN forms
 AIS_FLAGS_VALID_COG = _mavlink.AIS_FLAGS_VALID_COG                  # pymavlink's AIS_FLAGS, not retyped
+AIS_FLAGS_POSITION_ACCURACY = _mavlink.AIS_FLAGS_POSITION_ACCURACY  # the NMEA's accuracy bit: 1 = high (<= 10 m)
 AIS_FLAGS_VALID_VELOCITY = _mavlink.AIS_FLAGS_VALID_VELOCITY
 AIS_FLAGS_HIGH_VELOCITY = _mavlink.AIS_FLAGS_HIGH_VELOCITY
 AIS_FLAGS_VALID_DIMENSIONS = _mavlink.AIS_FLAGS_VALID_DIMENSIONS
@@ -201,6 +202,7 @@ class AisContact:
     disc_radius_m: float
     age_s: float                       # tslc: time since the last AIS report of this vessel
     dimensions_clamped: bool = False   # L or B was beyond the largest ships and was clamped
+    position_accurate: bool = True     # the AIS accuracy flag: False = low (> 10 m, ITU-R M.1371)
 
     @property
     def ident(self) -> str:
@@ -271,7 +273,8 @@ def decode_ais_vessel(msg, settings: LinkSettings) -> AisContact:
     else:
         offset, r = np.zeros(2), settings.ais_default_hull_radius_m
     age = _finite("tslc", msg.tslc, 0.0, 255.0)
-    return AisContact(mmsi, lat, lon, heading, vel, cov, offset, r, r + settings.ais_safety_margin_m, age, clamped)
+    return AisContact(mmsi, lat, lon, heading, vel, cov, offset, r, r + settings.ais_safety_margin_m, age, clamped,
+                      bool(flags & AIS_FLAGS_POSITION_ACCURACY))
 
 
 def ais_report(contact: AisContact, to_ned: ToNed, t_s: float, settings: LinkSettings) -> Report:
@@ -282,8 +285,9 @@ def ais_report(contact: AisContact, to_ned: ToNed, t_s: float, settings: LinkSet
         pos = pos + body_to_ned(contact.centre_offset_body_m, contact.heading_rad)
     if not np.hypot(*pos) <= settings.max_range_m:
         raise Rejected("range", float(np.hypot(*pos)))
+    sigma = None if contact.position_accurate else settings.ais_low_accuracy_pos_sigma_m  # None: [tracking]'s
     return Report(contact.ident, t_s - contact.age_s, pos, contact.vel_ned_mps, contact.disc_radius_m,
-                  contact.hull_radius_m, vel_cov_ned_mps2=contact.vel_cov_ned_mps2)
+                  contact.hull_radius_m, pos_sigma_m=sigma, vel_cov_ned_mps2=contact.vel_cov_ned_mps2)
 
 
 def peer_report(fix: GlobalFix, sysid: int, to_ned: ToNed, t_s: float, disc_radius_m: float,

@@ -47,6 +47,10 @@ class LinkSettings:
                                    doc="1-sigma position error of a peer's GNSS fix")
     peer_vel_sigma_mps: float = spec(0.1, unit="m/s", lo=0.0, lo_open=True, hi=10.0,
                                      doc="1-sigma velocity error of a peer's fix")
+    ais_low_accuracy_pos_sigma_m: float = spec(5.0, unit="m", lo=0.0, lo_open=True, hi=1000.0,
+                                               doc="1-sigma position error of an AIS report flagged low accuracy "
+                                                   "(> 10 m; 2 sigma = 10 m); high-accuracy ones take [tracking] "
+                                                   "default_pos_sigma_m")
     ais_undo_ap_ais_scale: bool = spec(True, doc="recover the NMEA position from AIS_VESSEL that ArduPilot's AP_AIS "
                                               "scaled in single precision (0.5 m off at 149 deg; README: AIS)")
     ais_starvation_s: float = spec(10.0, unit="s", lo=0.5, hi=600.0,

@@ -25,8 +25,8 @@ def ap_ais_vessel(north_m: float, east_m: float) -> SimpleNamespace:
     lat, lon = geodesy.ned_to_geodetic(north_m, east_m, geodesy.DEFAULT_HOME)
     e7 = [math.trunc(round(x * 600000.0) * F32_E7_PER_NMEA) for x in (lat, lon)]
     return SimpleNamespace(MMSI=755887784, lat=e7[0], lon=e7[1], COG=0, heading=0, velocity=0,
-                           flags=decode.AIS_FLAGS_VALID_COG | decode.AIS_FLAGS_VALID_VELOCITY
-                           | decode.AIS_FLAGS_VALID_DIMENSIONS, dimension_bow=2, dimension_stern=2,
+                           flags=decode.AIS_FLAGS_POSITION_ACCURACY | decode.AIS_FLAGS_VALID_COG   # NMEA accuracy 1
+                           | decode.AIS_FLAGS_VALID_VELOCITY | decode.AIS_FLAGS_VALID_DIMENSIONS, dimension_bow=2, dimension_stern=2,
                            dimension_port=2, dimension_starboard=2, tslc=0)
 
 

@@ -47,6 +47,8 @@ def test_that_each_published_position_report_decodes_to_its_published_fields_in_
         assert (p.heading_rad is None) if e["heading"] == 511 else \
             math.degrees(p.heading_rad) == pytest.approx(e["heading"])
     assert p.utc_second == e.get("second")        # type 27 has no UTC second: None
+    if "accuracy" in e:                           # the accuracy bit: 1 high (<= 10 m), 0 low (> 10 m)
+        assert p.accurate is bool(e["accuracy"])
 
 
 @pytest.mark.parametrize("name, dims, ship", [

@@ -243,3 +243,22 @@ def test_that_mission_items_in_local_frames_are_rejected():
         decode.decode_mission_item(item)
     ok = decode.decode_mission_item(SimpleNamespace(frame=6, seq=1, command=16, x=-352940000, y=1491260000))
     assert ok.is_goal and ok.lat_deg == pytest.approx(-35.294) and ok.lon_deg == pytest.approx(149.126)
+
+
+@pytest.mark.parametrize("flag,sigma", [(decode.AIS_FLAGS_POSITION_ACCURACY, None), (0, 5.0)])
+def test_that_a_low_accuracy_ais_position_gets_the_low_accuracy_sigma(flag, sigma):
+    """ITU-R M.1371's accuracy bit: 1 = high (<= 10 m), 0 = low (> 10 m). A high one keeps [tracking]
+    default_pos_sigma_m (Report.pos_sigma_m None); a low one [link] ais_low_accuracy_pos_sigma_m, 5 m, so that
+    the disc's R + 2 sigma covers the 10 m the flag says it may be off."""
+    msg = SimpleNamespace(MMSI=235012345, lat=-352950000, lon=1491250000, COG=0, heading=0, velocity=100,
+                          flags=flag | decode.AIS_FLAGS_VALID_COG | decode.AIS_FLAGS_VALID_VELOCITY, dimension_bow=0,
+                          dimension_stern=0, dimension_port=0, dimension_starboard=0, tslc=0)
+    c = decode.decode_ais_vessel(msg, SETTINGS)
+    assert c.position_accurate is (sigma is None)
+    assert decode.ais_report(c, lambda la, lo: (0.0, 0.0), 1.0, SETTINGS).pos_sigma_m == sigma
+
+
+def test_that_the_real_capture_flags_its_simulated_ships_low_accuracy(guided):
+    """ArduRover's own SIM_AIS ships (flags 0xc54 and the like: no POSITION_ACCURACY bit)."""
+    msgs = [m for m in guided if m.get_type() == "AIS_VESSEL"]
+    assert not any(decode.decode_ais_vessel(m, SETTINGS).position_accurate for m in msgs)

@@ -73,7 +73,7 @@ class AutopilotMessages:
 
     def ais(self, mmsi, north_m, east_m, sog_mps=0.0, cog_deg=0.0, half_size_m=2):
         lat, lon = geodesy.ned_to_geodetic(north_m, east_m, HOME)
-        flags = 2 | 4 | 64
+        flags = 1 | 2 | 4 | 64   # position accuracy high (as sim_bridge sends), COG, SOG, dimensions
         return self.wire(self.mav.ais_vessel_encode(
             mmsi, round(lat * 1e7), round(lon * 1e7), round(cog_deg * 100), round(cog_deg * 100),
             round(sog_mps * 100), 0, 0, 70, half_size_m, half_size_m, half_size_m, half_size_m, b"", b"", 0, flags))
