@@ -722,7 +722,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "../shared/ardupilot/bin/ardurover)")
     ap.add_argument("--instance", type=int, default=0, help="--ardupilot: SITL -I of the first vessel")
     ap.add_argument("--model", default=ARDUPILOT_MODEL,
-                    help="--ardupilot: config/vessels/NAME.toml of every controlled vessel (default %(default)s)")
+                    help="--ardupilot: config/vessels/NAME.toml of every controlled vessel (default %(default)s), "
+                         "or motorboat: ArduRover SITL's own boat physics (tools.ardupilot_motorboat)")
     ap.add_argument("--no-companion", action="store_true", help="--ardupilot: ArduRover alone (tuning)")
     ap.add_argument("--parm", type=Path, action="append", default=[], metavar="FILE.parm",
                     help="--ardupilot: an ArduRover parameter file loaded after ours (repeatable), e.g. "
@@ -754,6 +755,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         try:
+            if args.model == "motorboat":   # ArduRover's own boat physics, traffic from sim_bridge --traffic-only
+                from tools.ardupilot_motorboat import run_motorboat
+                summary = run_motorboat(args.scenario, args.out, binary=binary, speedup=args.speedup,
+                                        config=args.config, instance=args.instance, duration_s=args.duration,
+                                        companion=not args.no_companion)
+                return 1 if "failure" in summary["sitl"] else 0
             summary = run_ardupilot(args.scenario, args.out, binary=binary, speedup=args.speedup, output=args.output,
                                     config=args.config, duration_s=args.duration, first_instance=args.instance,
                                     model=args.model, companions=not args.no_companion,

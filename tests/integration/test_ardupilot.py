@@ -127,3 +127,20 @@ def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
+
+
+MOTORBOAT_CROSSING = CONFIG_DIR / "scenarios" / "traffic" / "motorboat_crossing.toml"
+
+
+@pytest.mark.slow  # ~35 s wall at 8x: over this file's default-run budget (the leg and the quick GUIDED run use it)
+def test_that_a_crossing_on_the_stock_motorboat_passes(tmp_path):
+    """Issue 9's fourth scenario through tools.sitl --ardupilot --model motorboat: ArduRover SITL's own boat
+    physics, the ship from sim_bridge --traffic-only as NMEA AIS on SERIAL5, the companion on SERIAL1
+    (config/companion_motorboat.toml), truth from SITL's SIMSTATE and the traffic truth. Measured: min disc
+    separation 23.4 m, one takeover and one hand-back, arrival at 145 s, 30 s wall at 8x."""
+    from tools.ardupilot_motorboat import run_motorboat
+
+    s = run_motorboat(MOTORBOAT_CROSSING, tmp_path, binary=BINARY, speedup=8.0, instance=3, quiet=True)
+    check(s, tmp_path, 1, handbacks=True)
+    assert s["encounters"] and all(e["passed"] for e in s["encounters"]), s["encounters"]
+

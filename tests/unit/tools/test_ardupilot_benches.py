@@ -64,3 +64,23 @@ def test_that_a_segment_ending_outside_the_tolerance_has_no_settling_time():
     vel = np.column_stack([np.full_like(t, 0.2), np.zeros_like(t)])   # 0.1 m/s slow throughout
     m = guided.segment_metrics(t, vel, seg, settle_s=10.0, tolerance_mps=0.05)
     assert m["settling_s"] is None and m["vel_err_worst_mps"] == pytest.approx(0.1)
+
+
+def test_that_motorboat_truth_puts_the_autopilot_and_the_traffic_on_the_scenarios_clock():
+    from companion.config import CONFIG_DIR
+    from companion.scenario import load_scenario
+    from tools.ardupilot_motorboat import truth_rows
+
+    scenario = load_scenario(CONFIG_DIR / "scenarios" / "traffic" / "motorboat_crossing.toml")
+    # AUTO (scenario t = 0) at boot 50 s: the traffic's first round says so (clock 52, t 2).
+    traffic = [{"clock_s": 52.0, "t_s": 2.0, "ships": {"ship": [142.0, 144.0, -1.5708]}},
+               {"clock_s": 54.0, "t_s": 4.0, "ships": {"ship": [142.0, 138.0, -1.5708]}}]
+    # own boat north at 3 m/s from boot 50 s, heading 0 (SIMSTATE samples, boot s / n / e / yaw rad)
+    own = [(50.0 + k, -7.4 + 3.0 * k, 0.0, 0.0) for k in range(5)]
+    rows = truth_rows(scenario, "own", own, traffic, duration_s=200.0)
+    assert rows[0]["t_s"] == 0.0 and rows[-1]["t_s"] == pytest.approx(4.0)
+    at3 = next(r for r in rows if abs(r["t_s"] - 3.0) < 1e-9)["ships"]
+    assert at3["own"]["eta"][:2] == pytest.approx([-7.4 + 9.0, 0.0])
+    assert at3["own"]["vel_ned"] == pytest.approx([3.0, 0.0])
+    assert at3["ship"]["eta"][:2] == pytest.approx([142.0, 141.0])       # 3 m/s west, between the rounds
+    assert at3["ship"]["vel_ned"] == pytest.approx([0.0, -3.0])
