@@ -16,7 +16,10 @@ What real SITL does, and the answer:
   only a count at most ``RESTART_MAX_FRAME`` after at least ``RESTART_SILENCE_S`` without a packet
   is a restart; any other datagram whose count goes back is stale (counted, no reply, no step):
   one forged datagram must not throw the world back to its start;
-* frame_count jumping forward: one step, counted as a gap;
+* frame_count jumping forward: one step, counted as a gap; but further ahead than ``RESTART_MAX_FRAME``
+  only after ``RESTART_SILENCE_S`` without a packet (in lock-step SITL never skips more than a lost
+  frame or two while it runs): else it is stale, as above, or one forged datagram would make every
+  later real frame look old;
 * a datagram from another address than the one being answered: counted (``strangers``), ignored,
   unless it is a restart as above (then that address is answered from then on);
 * no packets: the world stays paused (receive timeout loop);
@@ -130,8 +133,8 @@ def make_sim(scenario: Scenario, vessel_name: str | None = None, outputs: str = 
     return JsonSim(name, VesselModel.from_config(cfg), tau_of_pwm, start)
 
 
-def on_datagram(sim: JsonSim, st: Lockstep, data: bytes, addr: object = None,
-                now_s: float = math.inf) -> tuple[Lockstep, bytes | None]:
+def on_datagram(sim: JsonSim, st: Lockstep, data: bytes, addr: object,
+                now_s: float) -> tuple[Lockstep, bytes | None]:
     """Answer one datagram from ``addr`` at wall time ``now_s``: the new backend state and the reply
     (None: malformed, stale or a stranger's; see the module docstring)."""
     c = st.counters
@@ -150,7 +153,8 @@ def on_datagram(sim: JsonSim, st: Lockstep, data: bytes, addr: object = None,
             return replace(st, counters=replace(c, resends=c.resends + 1), last_rx_s=now_s), st.last_reply
         if restart:
             world, c = sim.start, replace(c, resets=c.resets + 1)
-        elif pkt.frame_count < st.last_frame:
+        elif pkt.frame_count < st.last_frame or (pkt.frame_count > st.last_frame + RESTART_MAX_FRAME
+                                                  and now_s - st.last_rx_s < RESTART_SILENCE_S):
             return replace(st, counters=replace(c, stale=c.stale + 1)), None
         elif pkt.frame_count > st.last_frame + 1:
             c = replace(c, gaps=c.gaps + 1)

@@ -151,6 +151,8 @@ def test_captured_then_changed_pwm_sails_the_vessel_as_the_model_says(backend):
         pwm = [int(x) for x in np.frombuffer(pkt[8:], dtype="<u2")]
         eta, nu = rk4_step(model, eta, nu, hand_tau(pwm), dt)
         n_steps += 1
+        if n_steps == len(boot) + 1:
+            time.sleep(0.6)   # the two capture windows are 52200 frames apart: only after a silence is that a gap
         raw, state = ardupilot.exchange(pkt)
         states.append(state)
         if n_steps == 1:
