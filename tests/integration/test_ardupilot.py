@@ -105,8 +105,8 @@ def test_that_ardurover_follows_the_companions_guided_velocity_targets_through_a
 
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
     """config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for ArduRover's
-    velocity-following error, d_CR 6 m) on rudder_throttle.parm: 6 consecutive passes at 10x, min separation
-    2.10-2.28 m, arrivals craft1 131-143 s, craft2 198-238 s, 83-160 s wall on the shared machine (45-87 s CPU
+    velocity-following error, d_CR 6 m) on rudder_throttle.parm: 9 consecutive passes at 10x, min separation
+    2.10-2.28 m, arrivals craft1 127-143 s, craft2 198-240 s, 83-241 s wall on the shared machine (45-90 s CPU
     for all processes). Before, with the defaults: -2.14 m, -1.25 m, or a boat orbiting its goal in GUIDED.
     README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
@@ -117,7 +117,8 @@ def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
 def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
     """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, with
     config/ardupilot/companion_actuators.toml (no GUIDED margins: with them the boats deadlocked near their
-    starts). Measured: PASS, min separation 0.75 m, arrivals 147.5 / 141.2 s, 109 s wall (47 s CPU)."""
+    starts). Measured, 2 runs: PASS, min separation 0.75 / 0.45 m, arrivals 147.5, 141.2 / 210.3, 203.3 s, 109 / 97 s
+    wall (47 / 52 s CPU)."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=3.0, output="actuators", quiet=True), tmp_path,
           2, handbacks=False)
 
