@@ -537,7 +537,8 @@ class Endpoint:
             heading_deg = int(math.degrees(v.eta[2]) % 360.0)
             return mavlink.MAVLink_vfr_hud_message(speed, speed, heading_deg, abs(st.throttle_pct), p.home.alt_m, 0.0)
         if msgid == mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            return mavlink.MAVLink_servo_output_raw_message(int(t_s * 1e6), 0, *st.servo_us)
+            # uint32 us: wraps every 71.6 min, as ArduPilot's micros() does (the soak crashed here at 1.19 h)
+            return mavlink.MAVLink_servo_output_raw_message(int(t_s * 1e6) & 0xFFFFFFFF, 0, *st.servo_us)
         if msgid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return mavlink.MAVLink_sys_status_message(*_SENSORS, 0, 12600, 0, 100, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         if msgid == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:

@@ -120,7 +120,7 @@ def _summary(xs: Sequence[float]) -> dict:
 
 
 def run_soak(hours: float, speedup: float, ships: int, out: Path, seed: int = 1,
-             timeout_factor: float = 3.0) -> dict:
+             timeout_factor: float = 3.0, record_run: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     scen = out / "soak.toml"
     scen.write_text(soak_scenario(hours, ships, seed))
@@ -136,7 +136,7 @@ def run_soak(hours: float, speedup: float, ships: int, out: Path, seed: int = 1,
         proxy = TimingProxy(base)
         comp = spawn([sys.executable, "-m", "companion", "--connect", f"tcp:127.0.0.1:{proxy.port}",
                       "--target-system", "1", "--guided-always", "--arm", "--name", "own", "--stats", str(stats),
-                      "--record", str(record)], out / "own.log")
+                      *(["--record", str(record)] if record_run else [])], out / "own.log")
         procs.insert(0, comp)
         deadline = t_wall0 + timeout_factor * hours * 3600.0 / speedup + 120.0
         next_hour = 0
@@ -187,15 +187,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--ships", type=int, default=None, help="traffic ships (default 20 per simulated hour)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=None, help="keep the scenario, logs, stats and recording here")
+    ap.add_argument("--no-record", action="store_true", help="run the companion without --record")
     a = ap.parse_args(argv)
     if a.hours <= 0 or a.speedup <= 0:
         ap.error("--hours and --speedup must be > 0")
     ships = a.ships or max(2, int(round(20 * a.hours)))
     if a.out is not None:
-        res = run_soak(a.hours, a.speedup, ships, a.out, a.seed)
+        res = run_soak(a.hours, a.speedup, ships, a.out, a.seed, record_run=not a.no_record)
     else:
         with tempfile.TemporaryDirectory(prefix="soak_") as tmp:
-            res = run_soak(a.hours, a.speedup, ships, Path(tmp), a.seed)
+            res = run_soak(a.hours, a.speedup, ships, Path(tmp), a.seed, record_run=not a.no_record)
     print(json.dumps(res))
     return 0 if res["alive_to_the_end"] else 1
 

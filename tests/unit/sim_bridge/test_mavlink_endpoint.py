@@ -49,3 +49,17 @@ def test_that_a_failing_handler_is_counted_by_message_and_exception_and_the_next
     finally:
         gcs.close()
         ep.close()
+
+
+def test_that_servo_output_raw_still_packs_after_71_minutes_its_uint32_microseconds_wrap():
+    # the soak crashed sim_bridge at 1.19 h simulated: time_usec is uint32 (ArduPilot's micros() wraps too)
+    params = ap.AutopilotParams(sysid=1, vessel=load_vessel("cybership2"), target_ned_m=(10.0, 0.0))
+    ep = Endpoint("craft1", params, "127.0.0.1", 0)
+    try:
+        t_s = 2**32 / 1e6 + 10.0                                   # 10 s past the wrap
+        ep._view = object()                                        # a vessel is being served (not read here)
+        msg = ep._build(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, t_s)
+        msg.pack(mavlink.MAVLink(None))
+        assert msg.time_usec == int(t_s * 1e6) - 2**32
+    finally:
+        ep.close()
