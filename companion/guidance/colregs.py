@@ -359,7 +359,7 @@ def _classify(settings: ColregsSettings, own_pos: np.ndarray, own_vel: np.ndarra
 def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.ndarray,
            own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle], t_s: float,
            *, own_disc_radius_m: float = 0.0, act_time_s: float = 0.0,
-           own_max_speed_mps: float = math.inf) -> tuple[dict[str, Role], ColregsMemory]:
+           own_max_speed_mps: float = math.inf, stacked=None) -> tuple[dict[str, Role], ColregsMemory]:
     """Roles of own vessel toward every obstacle, and the memory for the next cycle.
 
     A contact with risk of collision (rule 7) is classified once (13 before 14 before 15) and
@@ -370,6 +370,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     the give-way vessel is not acting in time for our hull to keep clear), and at once when
     overtaken by a vessel faster than ``own_max_speed_mps`` (no speed of ours lets it pass
     clear; only getting out of its path does). Defaults: neither (the paper's rule layer).
+    ``stacked``: (pos (k, 2), vel (k, 2), disc radius (k,)) of the obstacles if the caller has them.
     """
     own_pos = np.asarray(own_pos_ned_m, float)
     own_vel = np.asarray(own_vel_ned_mps, float)
@@ -380,7 +381,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         if len(set(idents)) == len(idents):  # (a repeated ident: the scalar loop, last one wins)
             roles = dict.fromkeys(idents, "none")
             obstacles = [obstacles[i] for i in _maybe_roled(settings, memory, own_pos, own_vel, own_disc_radius_m,
-                                                             obstacles)]
+                                                             obstacles, stacked)]
     for ob in obstacles:
         roles[ob.ident] = "none"
         if not settings.enabled or ob.speed_mps < settings.static_speed_mps:
@@ -410,29 +411,43 @@ _SCREEN_TIE = 1e-9         # m, m/s: numpy's hypot and math's may round 1 ulp ap
 
 
 def _maybe_roled(settings: ColregsSettings, memory: ColregsMemory, own_pos: np.ndarray, own_vel: np.ndarray,
-                 own_disc_radius_m: float, obstacles: Sequence[Obstacle]) -> np.ndarray:
+                 own_disc_radius_m: float, obstacles: Sequence[Obstacle], stacked=None) -> np.ndarray:
     """Indices (ascending) of the contacts the loop of :func:`assess` may give a role: those it
     remembers, and those neither static nor free of rule 7 risk. The others get "none" from the
     loop for certain: rule 7's tcpa is the same arithmetic here (exact), and its clearance and the
     static speed are screened _SCREEN_TIE wide, so a contact on either threshold is kept and the
     loop decides it."""
-    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
-    V = np.array([ob.vel_ned_mps for ob in obstacles], dtype=float)
-    radii = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
-    rx, ry = P[:, 0] - float(own_pos[0]), P[:, 1] - float(own_pos[1])
-    vx, vy = V[:, 0] - float(own_vel[0]), V[:, 1] - float(own_vel[1])
-    vv = vx * vx + vy * vy
-    moving = vv >= 1e-12
-    tcpa = np.zeros(len(obstacles))
-    tcpa[moving] = -(rx[moving] * vx[moving] + ry[moving] * vy[moving]) / vv[moving]
-    t = np.maximum(tcpa, 0.0)
-    dcpa = np.hypot(rx + vx * t, ry + vy * t)
-    risk = (tcpa > 0.0) & (tcpa <= settings.risk_tcpa_s) & (dcpa - radii < settings.risk_clearance_m + _SCREEN_TIE)
-    not_static = np.hypot(V[:, 0], V[:, 1]) >= settings.static_speed_mps - _SCREEN_TIE
-    keep = risk & not_static
+    if stacked is None:
+        stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float),
+                   np.array([ob.vel_ned_mps for ob in obstacles], dtype=float),
+                   np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
+    P, V, Rj = stacked
+    keep = _risk_screen(P, V, Rj, float(own_disc_radius_m), float(own_pos[0]), float(own_pos[1]), float(own_vel[0]),
+                        float(own_vel[1]), float(settings.risk_tcpa_s), float(settings.risk_clearance_m),
+                        float(settings.static_speed_mps))
     if memory.contacts:
         keep |= np.array([ob.ident in memory.contacts for ob in obstacles])
     return np.flatnonzero(keep)
+
+
+@numba.njit(cache=True)
+def _risk_screen(P, V, Rj, own_R, own_n, own_e, own_vn, own_ve, risk_tcpa_s, risk_clearance_m,
+                 static_speed_mps):  # pragma: no cover (compiled)
+    """The screen of :func:`_maybe_roled` contact by contact: moving (not static) and rule 7 not ruled
+    out (cpa's operations in its order; the hypot-based tests _SCREEN_TIE wide)."""
+    k = P.shape[0]
+    keep = np.zeros(k, dtype=np.bool_)
+    for i in range(k):
+        if not math.hypot(V[i, 0], V[i, 1]) >= static_speed_mps - _SCREEN_TIE:
+            continue
+        rx, ry = P[i, 0] - own_n, P[i, 1] - own_e
+        vx, vy = V[i, 0] - own_vn, V[i, 1] - own_ve
+        vv = vx * vx + vy * vy
+        tcpa = 0.0 if vv < 1e-12 else -(rx * vx + ry * vy) / vv
+        if not (0.0 < tcpa <= risk_tcpa_s):
+            continue
+        keep[i] = math.hypot(rx + vx * tcpa, ry + vy * tcpa) - (own_R + Rj[i]) < risk_clearance_m + _SCREEN_TIE
+    return keep
 
 
 _PAST_RELATIVE_SPEED_MPS = 0.05  # below this the pair moves as one: stalled, or running alongside

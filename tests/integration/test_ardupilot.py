@@ -103,27 +103,48 @@ def test_that_ardurover_follows_the_companions_guided_velocity_targets_through_a
                                       first_instance=2))
 
 
-@pytest.mark.slow  # 3 of 5 consecutive runs passed: the fourth was cut by the machine's load, the fifth dithered
 def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
-    """With config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for
-    ArduRover's velocity-following error, d_CR 6 m): 3 consecutive passes at 10x, min separation 0.99, 1.45 and
-    1.47 m; then craft2 dithered 300 s before the static craft3 (emergency <-> COLREGs, ArduRover's GUIDED
-    velocity trails the commanded one by 8-10 s). Before, with the defaults: -2.14 m, -1.25 m, or a boat
-    orbiting its goal in GUIDED. README "With real ArduRover SITL"."""
+    """config/ardupilot/companion.toml (AIS sigma 0.3 m, AP_AIS scale undone, margins 2.5 / 1.5 m for ArduRover's
+    velocity-following error, d_CR 6 m) on rudder_throttle.parm: 9 consecutive passes at 10x, min separation
+    2.10-2.28 m, arrivals craft1 127-143 s, craft2 198-240 s, 83-241 s wall on the shared machine (45-90 s CPU
+    for all processes). Before, with the defaults: -2.14 m, -1.25 m, or a boat orbiting its goal in GUIDED.
+    README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
 
 
 @pytest.mark.slow
 def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
-    """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, and on a loaded 2-core
-    machine it falls behind a faster autopilot. Measured: PASS at 10x on a quiet machine (min separation
-    1.56 m, arrivals 240.7 / 221.0 s, 97 s wall); no arrival at 5x and at 10x with the machine loaded."""
+    """Slow, at 3x: the companion closes the PD loop (eq. 4-5) itself over MAVLink, with
+    config/ardupilot/companion_actuators.toml (no GUIDED margins: with them the boats deadlocked near their
+    starts). Measured, 2 runs: PASS, min separation 0.75 / 0.45 m, arrivals 147.5, 141.2 / 210.3, 203.3 s, 109 / 97 s
+    wall (47 / 52 s CPU)."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=3.0, output="actuators", quiet=True), tmp_path,
           2, handbacks=False)
 
 
 @pytest.mark.slow
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
+    """Measured on the current parm, 2 runs: PASS (min separation 0.55 m, all four arrived 80.7-224.3 s,
+    takeovers = hand-backs 9, 281 s wall at 10x, 139 s CPU), then FAIL (-2.01 m: head-on craft3 asked for a
+    velocity behind its beam U-turned at speed into craft4; ArduRover does not brake, ATC_BRAKE 0). With the
+    day's earlier parm: PASS 2.42 m, 12 / 12, 410 s."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
+
+
+MOTORBOAT_CROSSING = CONFIG_DIR / "scenarios" / "traffic" / "motorboat_crossing.toml"
+
+
+@pytest.mark.slow  # ~35 s wall at 8x: over this file's default-run budget (the leg and the quick GUIDED run use it)
+def test_that_a_crossing_on_the_stock_motorboat_passes(tmp_path):
+    """Issue 9's fourth scenario through tools.sitl --ardupilot --model motorboat: ArduRover SITL's own boat
+    physics, the ship from sim_bridge --traffic-only as NMEA AIS on SERIAL5, the companion on SERIAL1
+    (config/companion_motorboat.toml), truth from SITL's SIMSTATE and the traffic truth. Measured: min disc
+    separation 23.4 m, one takeover and one hand-back, arrival at 145 s, 30 s wall at 8x."""
+    from tools.ardupilot_motorboat import run_motorboat
+
+    s = run_motorboat(MOTORBOAT_CROSSING, tmp_path, binary=BINARY, speedup=8.0, instance=3, quiet=True)
+    check(s, tmp_path, 1, handbacks=True)
+    assert s["encounters"] and all(e["passed"] for e in s["encounters"]), s["encounters"]
+
