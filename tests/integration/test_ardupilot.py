@@ -125,10 +125,10 @@ def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
 
 @pytest.mark.slow
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
-    """Measured on the current parm, 2 runs: PASS (min separation 0.55 m, all four arrived 80.7-224.3 s,
-    takeovers = hand-backs 9, 281 s wall at 10x, 139 s CPU), then FAIL (-2.01 m: head-on craft3 asked for a
-    velocity behind its beam U-turned at speed into craft4; ArduRover does not brake, ATC_BRAKE 0). With the
-    day's earlier parm: PASS 2.42 m, 12 / 12, 410 s."""
+    """Measured on the current parm, 3 runs: PASS (min separation 0.55 m, all four arrived 80.7-224.3 s,
+    takeovers = hand-backs 9, 281 s wall at 10x, 139 s CPU), then FAIL twice (-2.01 m, -1.43 m: a boat asked for
+    a velocity behind its beam turned at speed into the other; ArduRover does not brake, ATC_BRAKE 0). With the
+    day's earlier parm: PASS 2.42 m, 12 / 12, 410 s. Not repeatable: README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
 
