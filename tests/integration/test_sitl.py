@@ -62,7 +62,8 @@ OWN_SCENARIOS = ["head_on", "crossing", "overtaking", "circle8", "traffic_crossi
                  pytest.param("static_cluster", marks=pytest.mark.xfail(strict=True,
                      reason="over MAVLink the rocks are AIS contacts: each tracked disc grows by 2 sigma of the "
                             "3 m report noise, which closes the cluster's 10 m gaps (a local minimum, not a "
-                            "collision: min separation stays > 2 m). Charted static obstacles are not an input yet."))]
+                            "collision: min separation stays > 2 m). The same rocks as charted zones pass over MAVLink: "
+                            "static_cluster_zones in tests/integration/test_zones_over_mavlink.py."))]
 
 
 @pytest.mark.slow
