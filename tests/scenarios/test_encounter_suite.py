@@ -145,10 +145,16 @@ def test_that_every_escapable_fast_encounter_is_kept_clear_and_the_rest_is_said(
 CAMPAIGN_REGRESSIONS = [
     ("fast", 3, 851, False),   # -0.055: two cooperating vessels side by side, bias toggled each step ('past'
                                # judged on the measured velocities; now on the planned motion)
+    ("fast", 3, 1958, False),  # -0.051: the same, found later by the 10^4 campaign (fixed by the same change)
+    pytest.param("fast", 30, 84, False, marks=pytest.mark.xfail(strict=True, reason=(
+        "the planned-motion 'past' keeps two cooperating vessels near each other's targets biased: neither "
+        "arrives (min sep +0.29 m; passes without that change). Known cost, not yet fixed."))),
+    pytest.param("fast", 3, 215, False, marks=pytest.mark.xfail(strict=True, reason=(
+        "-0.384: runs ahead of three targets faster than our top speed inside the truncated cone; open"))),
 ]
 @pytest.mark.slow
 @pytest.mark.parametrize("family,seed,index,noise", CAMPAIGN_REGRESSIONS,
-                         ids=[f"{f}-{s}-{i:05d}{'-noise' if n else ''}" for f, s, i, n in CAMPAIGN_REGRESSIONS])
+                         ids=["fast-3-00851", "fast-3-01958", "fast-30-00084", "fast-3-00215"])
 def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
     import zlib
     from tools import campaign_random
