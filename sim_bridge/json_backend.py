@@ -62,7 +62,7 @@ from sim_bridge.servo_mapping import (
     rudder_throttle_tau,
 )
 from sim_bridge.transponder import traffic_mmsis
-from sim_bridge.world import WorldState, initial_world, step_world
+from sim_bridge.world import WorldState, ground_ships, initial_world, step_world
 
 log = logging.getLogger("sim_bridge.json")
 
@@ -339,6 +339,9 @@ class WorldLockstep:
     ``held``: until :meth:`release`, the clock runs but nothing moves (the autopilots get their
     EKFs ready, are armed and set to their mode while the traffic waits at the scenario's start);
     ``release_t_s`` is the clock at release, the scenario's t = 0.
+
+    A hull that touches a zone's forbidden side is stopped there for good (``aground``, as in
+    sim_bridge's own world), so real firmware sees its boat on land, not sailing through it.
     """
 
     def __init__(self, scenario: Scenario, outputs: str = "rudder-throttle",
@@ -352,6 +355,7 @@ class WorldLockstep:
         self.counters = Counters()
         self.held = held
         self.release_t_s = None if held else 0.0
+        self.zones, self.aground = scenario.zones, {}
 
     def release(self) -> None:
         if self.held:
@@ -393,6 +397,7 @@ class WorldLockstep:
                 self.world = replace(self.world, t_s=self.world.t_s + dt)
             elif dt > 0.0:
                 self.world = step_world(self.models, self.world, taus, dt)
+                self.world, self.aground = ground_ships(self.world, self.zones, self.aground)
                 self.counters = replace(self.counters, steps=self.counters.steps + 1)
             for k, (sim, inst) in enumerate(zip(self.sims, self.instances)):
                 if targets[k] <= self.world.t_s + 1e-9:

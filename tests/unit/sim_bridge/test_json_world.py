@@ -114,3 +114,30 @@ def test_each_vessel_moves_as_companion_vessel_says_under_its_own_pwm(scenario):
         eta, nu = rk4_step(model, eta, nu, np.array([4.0, 0.0, 0.0]), 1 / 200)
     assert lock.world.ship("a").eta == pytest.approx(eta, abs=1e-9)
     assert lock.world.ship("a").nu[0] > 0.1
+
+
+ZONE = """
+[[zone]]
+kind = "exclusion"
+polygon_m = [[6.0, -8.0], [30.0, -8.0], [30.0, 8.0], [6.0, 8.0]]
+"""
+
+
+def test_a_hull_that_touches_an_exclusion_zone_is_stopped_there_for_good(tmp_path):
+    """Vessel a sails north at full throttle at a shore 6 m ahead; its hull (r = 2 m) touches when
+    its centre reaches 4 m north (hand), and it stays there under full throttle."""
+    p = tmp_path / "shore.toml"
+    p.write_text(SCENARIO.replace("target_m = [50.0, 0.0]", "target_m = [-50.0, 0.0]") + ZONE)
+    lock = WorldLockstep(load_scenario(p))
+    for f in range(1, 200 * 30 + 1):                        # 30 s
+        lock.on_datagram(0, pkt(f, AHEAD), "A")
+        lock.on_datagram(1, pkt(f, IDLE), "B")
+    a = lock.world.ship("a")
+    assert set(lock.aground) == {"a"}
+    assert 3.99 <= a.eta[0] <= 4.01 and a.nu.tolist() == [0.0, 0.0, 0.0]
+    p.with_name("free.toml").write_text(SCENARIO.replace("target_m = [50.0, 0.0]", "target_m = [-50.0, 0.0]"))
+    free = WorldLockstep(load_scenario(p.with_name("free.toml")))
+    for f in range(1, 200 * 30 + 1):
+        free.on_datagram(0, pkt(f, AHEAD), "A")
+        free.on_datagram(1, pkt(f, IDLE), "B")
+    assert free.world.ship("a").eta[0] > 6.0 and not free.aground  # without the shore it sails on
