@@ -19,7 +19,7 @@ pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
 PORTS = range(24100, 24400, 3)   # the campaign helper's block: scheduler, worker, nanny
-N_FILES = 10
+N_FILES = 30   # enough that a campaign cannot finish between its third stored run and the Ctrl-C (it did, at 10)
 N_RANDOM = 2
 TIMEOUT_S = 90.0
 
