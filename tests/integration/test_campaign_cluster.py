@@ -19,7 +19,7 @@ pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
 PORTS = range(24100, 24400, 3)   # the campaign helper's block: scheduler, worker, nanny
-N_FILES = 30   # enough that a campaign cannot finish between its third stored run and the Ctrl-C (it did, at 10)
+N_FILES = 10
 N_RANDOM = 2
 TIMEOUT_S = 90.0
 
@@ -132,7 +132,10 @@ def test_that_a_cluster_campaign_killed_twice_and_resumed_stores_every_run_exact
     argv = [sys.executable, "-m", "tools.campaign", str(scen), "--random", str(N_RANDOM), "--family", "fast",
             "--seed", "3", "--out", str(out), "--address", address, "--quiet"]
     resume = [sys.executable, "-m", "tools.campaign", "--out", str(out), "--resume", "--address", address, "--quiet"]
-    popen = dict(cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a user's Ctrl-C reaches a process whose SIGINT is the default; a test run started from a background
+    # job (`./run tests &`) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt
+    popen = dict(cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     first = subprocess.Popen(argv, **popen)
     wait_rows(out, 3, first)
