@@ -41,6 +41,12 @@ def find_binary(arg: str | Path | None = None) -> Path | None:
     return None
 
 
+def no_binary_message(arg: str | Path | None = None) -> str:
+    """The one line every tool prints when :func:`find_binary` finds nothing, naming where it looked."""
+    where = arg or "$ARDUROVER or ../shared/ardupilot/bin/ardurover"
+    return f"error: no ArduRover SITL binary at {where} (give --ardupilot BIN or set $ARDUROVER)"
+
+
 @dataclass(frozen=True)
 class InstancePorts:
     """Ports of ArduRover SITL instance ``-I i`` (SITL adds 10 i to each)."""

@@ -180,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     binary = ap.find_binary(args.ardupilot)
     if binary is None:
-        print("error: no ArduRover SITL binary (give --ardupilot BIN or set $ARDUROVER)", file=sys.stderr)
+        print(ap.no_binary_message(args.ardupilot), file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     m = run(args.out, binary=binary, segments=SCHEDULES[args.schedule], speedup=args.speedup,

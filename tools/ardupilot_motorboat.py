@@ -247,6 +247,6 @@ def run_motorboat(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
 if __name__ == "__main__":   # python -m tools.ardupilot_motorboat SCENARIO OUT (tools.sitl --model motorboat is the CLI)
     b = ap.find_binary()
     if b is None:
-        sys.exit("error: no ArduRover SITL binary (set $ARDUROVER)")
+        sys.exit(ap.no_binary_message())
     s = run_motorboat(Path(sys.argv[1]), Path(sys.argv[2]), binary=b, instance=int(os.environ.get("SITL_I", "0")))
     sys.exit(0 if "failure" not in s["sitl"] else 1)

@@ -117,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     binary = ap.find_binary(args.ardupilot)
     if binary is None:
-        print("error: no ArduRover SITL binary (give --ardupilot BIN or set $ARDUROVER)", file=sys.stderr)
+        print(ap.no_binary_message(args.ardupilot), file=sys.stderr)
         return 2
     layout = ap.PARM_DIR / ap.LAYOUT_PARMS["guided"]
     args.out.mkdir(parents=True, exist_ok=True)

@@ -749,11 +749,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.ardupilot is not None:
-        from tools.ardupilot import find_binary
+        from tools.ardupilot import find_binary, no_binary_message
         binary = find_binary(args.ardupilot or None)
         if binary is None:
-            print(f"error: no ArduRover SITL binary at {args.ardupilot or '$ARDUROVER or ../shared/ardupilot/bin/ardurover'}",
-                  file=sys.stderr)
+            print(no_binary_message(args.ardupilot), file=sys.stderr)
             return 2
         try:
             if args.model == "motorboat":   # ArduRover's own boat physics, traffic from sim_bridge --traffic-only
