@@ -21,6 +21,16 @@ spectral density q (``accel_psd_m2ps3``), discretised exactly (filterpy's
   then the disc separation now. The least threatening of them is not kept: the newcomer is
   dropped (``capped``), or it replaces that contact (``evicted``). So the table keeps the
   contacts that overlap or will soonest, then the nearest.
+- Plausibility (before everything else; :meth:`Tracker.implausible`): a report that no real vessel
+  can make is refused and counted by reason. ``implausible_inside_hull``: its position (hull centre,
+  or the AIS antenna it was derived from) lies inside our own hull (radius from
+  :meth:`Tracker.set_own`, our position carried to the report's time at our velocity; only for reports
+  within OWN_CARRY_MAX_S of that position, where the carry is exact to centimetres): two hulls
+  cannot overlap, so it is our own echo or a forgery. ``implausible_jump``: it lies farther from its
+  track's newest report than ``max_jump_speed_mps`` times the time between them plus 3 sigma of
+  each report's position: a teleport. Such a report is not even a candidate for restarting the
+  track (the innovation gate's job, for reports that are merely unlikely). Reported speeds above the
+  link's ``max_speed_mps`` and impossible AIS dimensions are refused earlier, by the decoder.
 - Output: :meth:`Tracker.obstacles_at` predicts every track to the control time without
   changing it, and enlarges the disc to R + k * sigma_pos, sigma_pos = sqrt(max eigenvalue of
   P_pos), so that the QP's disc constraints (paper eq. 8-10) hold for the true position with
@@ -47,6 +57,9 @@ from scipy.stats import chi2
 
 from companion.config import spec
 from companion.obstacle import Obstacle
+
+
+OWN_CARRY_MAX_S = 1.0   # s: the inside-our-hull check only for reports this close in time to our known position
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -80,6 +93,9 @@ class TrackingSettings:
                                "threatening (time to disc contact, then distance), or is dropped")
     cap_horizon_s: float = spec(600.0, unit="s", lo=0.0, lo_open=True,
                                 doc="a disc contact predicted later than this ranks as never in the table cap")
+    max_jump_speed_mps: float = spec(60.0, unit="m/s", lo=1.0, hi=1000.0,
+                                     doc="a report farther from its track's newest than this speed allows (plus 3 "
+                                         "sigma of each) is a teleport: refused, counted implausible_jump")
     source_hold_s: float = spec(30.0, unit="s", lo=0.0,
                                 doc="a contact the preferred source (direct AIS) reported this recently takes no "
                                     "report from another source (AIS_VESSEL): those are duplicates")
@@ -104,6 +120,7 @@ class Report:
     pos_sigma_m: float | None = None
     vel_sigma_mps: float | None = None
     vel_cov_ned_mps2: np.ndarray | None = None
+    antenna_ned_m: np.ndarray | None = None   # (2,) the reported point, when pos_ned_m is a hull centre derived from it
 
 
 def cog_sog_velocity(cog_rad: float, sog_mps: float, cog_sigma_rad: float,
@@ -124,7 +141,8 @@ class TrackerCounters:
     """Diagnostics since the tracker was made. ``out_of_order`` counts reports slotted in by
     replay (they are also ``accepted``); ``too_old`` those older than the kept history; ``capped``
     reports of a new contact refused at a full table, ``evicted`` contacts they replaced there;
-    ``cleared`` tracks dropped by :meth:`Tracker.clear` (an autopilot reboot)."""
+    ``cleared`` tracks dropped by :meth:`Tracker.clear` (an autopilot reboot); ``implausible_*``
+    reports no real vessel can make (module docstring), refused before anything else."""
 
     accepted: int = 0
     duplicates: int = 0
@@ -136,6 +154,8 @@ class TrackerCounters:
     capped: int = 0
     evicted: int = 0
     cleared: int = 0
+    implausible_inside_hull: int = 0
+    implausible_jump: int = 0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -234,12 +254,18 @@ class Tracker:
         self._own_pos_ned_m = np.zeros(2)          # reference for the table cap's threat ranking
         self._own_vel_ned_mps = np.zeros(2)
         self._own_disc_radius_m = 0.0
+        self._own_hull_radius_m = 0.0              # 0: no inside-our-hull check
+        self._own_t_s: float | None = None
 
-    def set_own(self, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, disc_radius_m: float) -> None:
-        """Own ship (NED position (2,) m, velocity (2,) m/s, disc radius m) for the table cap's ranking."""
+    def set_own(self, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, disc_radius_m: float,
+                hull_radius_m: float = 0.0, t_s: float | None = None) -> None:
+        """Own ship (NED position (2,) m, velocity (2,) m/s, disc radius m) for the table cap's ranking;
+        with its hull radius (m) and the time of that position (s), reports inside our hull are refused."""
         self._own_pos_ned_m = np.asarray(pos_ned_m, float)[:2].copy()
         self._own_vel_ned_mps = np.asarray(vel_ned_mps, float)[:2].copy()
         self._own_disc_radius_m = float(disc_radius_m)
+        self._own_hull_radius_m = float(hull_radius_m)
+        self._own_t_s = t_s
 
     def clear(self) -> None:
         """Drop every track (a new autopilot time base); the counters go on (counted ``cleared``)."""
@@ -311,8 +337,29 @@ class Tracker:
         return tr
 
     # -- public -----------------------------------------------------------------------------
+    def implausible(self, r: Report) -> str | None:
+        """Why no real vessel can have made report r ("inside_hull", "jump"), or None (module docstring)."""
+        if self._own_hull_radius_m > 0.0 and self._own_t_s is not None and \
+                abs(r.t_s - self._own_t_s) <= OWN_CARRY_MAX_S:
+            own = self._own_pos_ned_m + (r.t_s - self._own_t_s) * self._own_vel_ned_mps
+            for p in (r.pos_ned_m, r.antenna_ned_m):
+                if p is not None and math.hypot(p[0] - own[0], p[1] - own[1]) < self._own_hull_radius_m:
+                    return "inside_hull"
+        tr = self._tracks.get(r.ident)
+        if tr is not None:
+            last, default = tr.last, self.settings.default_pos_sigma_m
+            sigmas = sum(default if s is None else s for s in (r.pos_sigma_m, last.pos_sigma_m))
+            reach = self.settings.max_jump_speed_mps * abs(r.t_s - last.t_s) + 3.0 * sigmas
+            if math.hypot(r.pos_ned_m[0] - last.pos_ned_m[0], r.pos_ned_m[1] - last.pos_ned_m[1]) > reach:
+                return "jump"
+        return None
+
     def update(self, report: Report) -> bool:
         """Apply one report; True if it now shapes the track (accepted, slotted in, or restarted it)."""
+        reason = self.implausible(report)
+        if reason is not None:
+            self._counts[f"implausible_{reason}"] += 1
+            return False
         tr = self._tracks.get(report.ident)
         if tr is None:
             if len(self._tracks) >= self.settings.max_tracks and not self._make_room(report):

@@ -1,6 +1,6 @@
 """Attack a running process over its real socket with malformed and adversarial frames; prints one JSON line.
 
-    python -m tools.fuzz --target companion|sim_bridge|json --frames N --seed S [--transport tcp|udp]
+    python -m tools.fuzz --target companion|sim_bridge|json|pilot --frames N --seed S [--transport tcp|udp]
 
 - ``companion``: ``python -m companion`` against a fake ArduRover (TCP server, or UDP with
   ``--transport udp``: the companion listens with ``udpin:``) that streams a normal boat's
@@ -10,6 +10,9 @@
 - ``sim_bridge``: the built-in simulator (paper Case 1) with the attack on vessel 1's TCP endpoint
   while a second, clean client asks for ATTITUDE at 10 Hz; the "cycle" is the interval between the
   ATTITUDE messages that client receives (its median is 100 ms / speedup when nothing stalls).
+- ``pilot``: no process: ``--frames`` pilot steps in this one, each on a full track table
+  (``max_tracks``) of adversarial contacts (on our hull, converging at up to 60 m/s, discs up to a
+  460 m ship's), against tools.bench's benign two-contact step: the bound on one cycle's pilot work.
 - ``json``: ``sim_bridge --ardupilot-json`` (UDP), driven in lock-step like ArduPilot SITL by valid
   servo packets interleaved with the attack; the "cycle" is each valid packet's reply time.
 
@@ -324,7 +327,7 @@ class UdpAutopilot(FakeAutopilot):
 class CompanionSession:
     """One companion process and the fake autopilot feeding it a normal boat's life at 10 Hz."""
 
-    def __init__(self, transport: str, workdir: Path, tag: str):
+    def __init__(self, transport: str, workdir: Path, tag: str, profile: Path | None = None):
         self.transport, self.tag = transport, tag
         self.stats_path = workdir / f"companion_{tag}.json"
         self.log = workdir / f"companion_{tag}.log"
@@ -336,7 +339,8 @@ class CompanionSession:
             self.ap = UdpAutopilot(port)
             url = f"udpin:127.0.0.1:{port}"
         goal_lat, goal_lon = geodesy.ned_to_geodetic(100.0, 0.0, HOME)
-        self.proc = spawn([sys.executable, "-m", "companion", "--connect", url, "--target-system", "1",
+        prof = ["-m", "cProfile", "-o", str(profile)] if profile else []
+        self.proc = spawn([sys.executable, *prof, "-m", "companion", "--connect", url, "--target-system", "1",
                            "--guided-always", f"--goal={goal_lat},{goal_lon}", "--stats", str(self.stats_path),
                            "--name", f"fuzz_{tag}"], self.log)
         self.ap.accept(timeout_s=180.0)  # a loaded machine can take a minute to start it
@@ -406,14 +410,14 @@ def _rejections(st: dict) -> dict:
 
 
 def fuzz_companion(frames: list[tuple[str, bytes]], transport: str, baseline_s: float, workdir: Path,
-                   rate_hz: float) -> dict:
+                   rate_hz: float, profile: Path | None = None) -> dict:
     base = CompanionSession(transport, workdir, "baseline")
     try:
         base.run_for(baseline_s)
     finally:
         st_base = base.close()
 
-    sess = CompanionSession(transport, workdir, "attack")
+    sess = CompanionSession(transport, workdir, "attack", profile)
     crashes, sent, kinds = [], 0, Counter()
     rss_start = rss_end = None
     try:
@@ -638,9 +642,78 @@ def fuzz_json(frames: list[tuple[str, bytes]], baseline_s: float, workdir: Path)
     }
 
 
+# ------------------------------------------------------------------ target: pilot (in-process)
+def adversarial_obstacles(rng: random.Random, n: int, memory_ids: Sequence[str] = ()) -> list:
+    """n contacts as a full track table under attack could hold them: on and around our hull (own ship at
+    the origin), converging from every side at up to 60 m/s (the decoder's limit), discs from 1 m to a
+    460 m ship's; some keep their ident from the last step (remembered roles), the rest are new."""
+    import numpy as np
+    from companion.obstacle import Obstacle
+    out = []
+    for i in range(n):
+        r = rng.random()
+        dist = 0.0 if r < 0.3 else rng.uniform(0.0, 5.0) if r < 0.6 else rng.uniform(5.0, 300.0)
+        a = rng.uniform(0.0, 2.0 * math.pi)
+        pos = np.array([dist * math.cos(a), dist * math.sin(a)])
+        speed = rng.choice([0.0, rng.uniform(0.0, 3.0), rng.uniform(0.0, 60.0)])
+        b = a + math.pi + rng.uniform(-0.5, 0.5)    # mostly towards us
+        vel = np.array([speed * math.cos(b), speed * math.sin(b)])
+        disc = rng.choice([1.0, 3.5, rng.uniform(1.0, 30.0), rng.uniform(30.0, 240.0)])
+        ident = memory_ids[i] if i < len(memory_ids) and rng.random() < 0.7 else f"mmsi:{rng.randrange(1, N_MMSIS)}"
+        out.append(Obstacle(ident, pos, vel, disc, 0.5 * disc))
+    return out
+
+
+def fuzz_pilot(steps: int, seed: int) -> dict:
+    """One vessel's pilot_step on table-full adversarial inputs (max_tracks contacts), interleaved step by
+    step with the same step on tools.bench's benign two-contact encounter, in this process: wall-clock
+    and this thread's CPU time (which a loaded machine's preemption does not inflate)."""
+    import numpy as np
+    from companion.obstacle import Obstacle
+    from companion.pilot import PilotMemory, PilotParams, pilot_step
+    from companion.settings import load_settings
+    from companion.vessel import load_vessel
+
+    settings = load_settings()
+    n = settings.tracking.max_tracks
+    p = PilotParams.build(settings, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+    rng = random.Random(seed)
+    eta, nu, goal = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]), np.array([30.0, 0.0])
+    benign_obs = [Obstacle("a", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 3.5, 2.0),   # tools.bench's step
+                  Obstacle("b", np.array([4.0, 9.0]), np.array([0.0, -0.3]), 3.5, 2.0)]
+    mems = {"benign": PilotMemory(), "attack": PilotMemory()}
+    wall: dict[str, list[float]] = {"benign": [], "attack": []}
+    cpu: dict[str, list[float]] = {"benign": [], "attack": []}
+    modes, crashes, ids = Counter(), [], []
+    for i in range(steps):
+        obs = adversarial_obstacles(rng, n, ids)
+        ids = [ob.ident for ob in obs]
+        for tag, o in (("benign", benign_obs), ("attack", obs)):
+            c0, t0 = time.thread_time_ns(), time.perf_counter()
+            try:
+                out, mems[tag] = pilot_step(p, mems[tag], eta, nu, o, goal, i * 0.1)
+            except Exception as exc:  # noqa: BLE001 - reported, the fuzz goes on
+                crashes.append(f"{tag}: {exc!r}")
+                mems[tag] = PilotMemory()
+                continue
+            wall[tag].append((time.perf_counter() - t0) * 1e6)
+            cpu[tag].append((time.thread_time_ns() - c0) * 1e-3)
+            if tag == "attack":
+                modes[out.mode] += 1
+    res = {tag: {**_summary(wall[tag]), "max": round(max(wall[tag], default=0.0), 1), "cpu": _summary(cpu[tag])}
+           for tag in wall}
+    ratio = {
+        "wall": round(res["attack"]["p99"] / res["benign"]["p99"], 2) if res["benign"]["p99"] else None,
+        "cpu": round(res["attack"]["cpu"]["p99"] / res["benign"]["cpu"]["p99"], 2) if res["benign"]["cpu"]["p99"] else None}
+    return {"target": "pilot", "contacts": n, "steps": steps, "crashes": len(crashes), "crash_details": crashes[:5],
+            "alive_after": True, "modes": dict(modes), "cycle_us_before": res["benign"], "cycle_us_during": res["attack"],
+            "cycle": "one pilot_step in this process, interleaved: before = tools.bench's two-contact step, during = "
+                     f"{n} adversarial contacts (the full track table)", "p99_ratio": ratio}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.fuzz", description=__doc__.splitlines()[0])
-    ap.add_argument("--target", choices=("companion", "sim_bridge", "json"), required=True)
+    ap.add_argument("--target", choices=("companion", "sim_bridge", "json", "pilot"), required=True)
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--transport", choices=("tcp", "udp"), default="tcp", help="companion only (sim_bridge: tcp, json: udp)")
@@ -649,6 +722,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--kinds", default=None,
                     help="comma list of the valid frame kinds to use (default all: " + ",".join(sorted(set(FrameMaker.KINDS)))
                     + "); e.g. ais to flood the track table without the forged reboots that clear it")
+    ap.add_argument("--profile", type=Path, default=None,
+                    help="companion only: run the attacked companion under cProfile and write its stats to this file")
     ap.add_argument("--keep", type=Path, default=None, help="keep the logs and stats in this directory")
     args = ap.parse_args(argv)
     if args.frames < 1 or args.rate <= 0 or args.baseline_s <= 0:
@@ -659,9 +734,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         workdir = args.keep or Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
-        if args.target == "companion":
+        if args.target == "pilot":
+            res = fuzz_pilot(args.frames, args.seed)
+        elif args.target == "companion":
             res = fuzz_companion(make_frames(args.frames, args.seed, kinds=kinds), args.transport, args.baseline_s,
-                                 workdir, args.rate)
+                                 workdir, args.rate, args.profile)
         elif args.target == "sim_bridge":
             res = fuzz_sim_bridge(make_frames(args.frames, args.seed, gcs=True, kinds=kinds), args.baseline_s, workdir,
                                   args.rate)

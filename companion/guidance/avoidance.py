@@ -362,28 +362,71 @@ _ESCAPE_DIRECTIONS = 48
 _ESCAPE_SPEEDS = (1.0, 0.66, 0.33)
 
 
+_ESCAPE_COS = np.array([math.cos(2.0 * math.pi * k / _ESCAPE_DIRECTIONS) for k in range(_ESCAPE_DIRECTIONS)])
+_ESCAPE_SIN = np.array([math.sin(2.0 * math.pi * k / _ESCAPE_DIRECTIONS) for k in range(_ESCAPE_DIRECTIONS)])
+
+
+def _escape_candidates(desired_vel_ned_mps: np.ndarray, max_speed_mps: float) -> np.ndarray:
+    """(2 + 48 * 3, 2) velocities max_cpa_velocity weighs: stop, the desired one, then 48 headings at 3 speeds."""
+    f = np.array([s * max_speed_mps for s in _ESCAPE_SPEEDS])
+    ring = np.stack([np.outer(_ESCAPE_COS, f), np.outer(_ESCAPE_SIN, f)], axis=-1).reshape(-1, 2)
+    return np.vstack([np.zeros((1, 2)), np.asarray(desired_vel_ned_mps, float)[None, :], ring])
+
+
+def separations_within_m(own_pos_ned_m: np.ndarray, vels_ned_mps: np.ndarray, obstacles: Sequence[Obstacle],
+                         own_disc_radius_m: float, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_separation_within_m` for C own velocities (C, 2) and k obstacles at once: (C, k) m, and
+    the mask (k,) of zone edges. Same operations as the scalar functions, in their order (numpy arrays
+    instead of a Python loop: the max-CPA fallback weighs 146 velocities against every contact)."""
+    k = len(obstacles)
+    V = np.asarray(vels_ned_mps, float)
+    zone = np.array([is_zone_ident(ob.ident) for ob in obstacles], dtype=bool)
+    out = np.empty((V.shape[0], k))
+    if not k:
+        return out, zone
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    radii = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    own = np.asarray(own_pos_ned_m, float)
+    ships = ~zone
+    if ships.any():
+        Vj = np.array([ob.vel_ned_mps for ob, z in zip(obstacles, zone) if not z], dtype=float)
+        rx, ry = P[ships, 0] - own[0], P[ships, 1] - own[1]
+        vx, vy = Vj[:, 0][None, :] - V[:, 0][:, None], Vj[:, 1][None, :] - V[:, 1][:, None]
+        vv = vx * vx + vy * vy
+        moving = ~(vv < 1e-12)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(moving, np.minimum(horizon_s, np.maximum(0.0, -(rx * vx + ry * vy) / np.where(moving, vv, 1.0))),
+                         0.0)
+        out[:, ships] = np.hypot(rx + vx * t, ry + vy * t) - radii[ships]
+    if zone.any():
+        d = own[None, :] - P[zone]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        n = np.where((dist > 1e-9)[:, None], d / np.where(dist > 1e-9, dist, 1.0)[:, None], np.array([1.0, 0.0]))
+        out[:, zone] = dist - radii[zone] + horizon_s * np.minimum(
+            0.0, V[:, 0][:, None] * n[:, 0][None, :] + V[:, 1][:, None] * n[:, 1][None, :])
+    return out, zone
+
+
 def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                      obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
     Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
     does not, whatever the traffic; among those the least zone overlap wins, then the worst contact.
-    Ties (within 1 cm) go to the velocity nearest the desired one."""
-    cands = [np.zeros(2), np.asarray(desired_vel_ned_mps, float)]
-    for k in range(_ESCAPE_DIRECTIONS):
-        a = 2.0 * math.pi * k / _ESCAPE_DIRECTIONS
-        for f in _ESCAPE_SPEEDS:
-            cands.append(f * max_speed_mps * np.array([math.cos(a), math.sin(a)]))
-    best, best_key, best_sep = cands[0], None, -math.inf
-    for v in cands:
-        seps = [(_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s),
-                 is_zone_ident(ob.ident)) for ob in obstacles]
-        sep = min((d for d, _ in seps), default=math.inf)
-        shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
-        key = (round(shore, 2), round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
+    Ties (within 1 cm) go to the velocity nearest the desired one. Cost: one (146, k) array pass
+    (:func:`separations_within_m`), not 146 k Python calls (~45 ms at 30 contacts)."""
+    U = np.asarray(desired_vel_ned_mps, float)
+    cands = _escape_candidates(U, max_speed_mps)
+    seps, zone = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s)
+    sep_c = seps.min(axis=1, initial=math.inf).tolist()
+    shore_c = np.minimum(seps[:, zone], 0.0).min(axis=1, initial=0.0).tolist()
+    dist_c = np.hypot(cands[:, 0] - U[0], cands[:, 1] - U[1]).tolist()
+    best, best_key, best_sep = 0, None, -math.inf
+    for c, (sep, shore, dist) in enumerate(zip(sep_c, shore_c, dist_c)):
+        key = (round(shore, 2), round(sep, 2), -dist)
         if best_key is None or key > best_key:
-            best, best_key, best_sep = v, key, sep
-    return best, best_sep
+            best, best_key, best_sep = c, key, sep
+    return cands[best].copy(), best_sep
 
 
 @dataclass(frozen=True, slots=True, eq=False)

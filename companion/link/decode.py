@@ -280,14 +280,15 @@ def decode_ais_vessel(msg, settings: LinkSettings) -> AisContact:
 def ais_report(contact: AisContact, to_ned: ToNed, t_s: float, settings: LinkSettings) -> Report:
     """The tracker's Report for a contact heard at own-clock time t_s (source time t_s - tslc)."""
     n, e = to_ned(contact.lat_deg, contact.lon_deg)
-    pos = np.array([n, e])
+    pos = antenna = np.array([n, e])
     if contact.heading_rad is not None and contact.centre_offset_body_m.any():
         pos = pos + body_to_ned(contact.centre_offset_body_m, contact.heading_rad)
     if not np.hypot(*pos) <= settings.max_range_m:
         raise Rejected("range", float(np.hypot(*pos)))
     sigma = None if contact.position_accurate else settings.ais_low_accuracy_pos_sigma_m  # None: [tracking]'s
     return Report(contact.ident, t_s - contact.age_s, pos, contact.vel_ned_mps, contact.disc_radius_m,
-                  contact.hull_radius_m, pos_sigma_m=sigma, vel_cov_ned_mps2=contact.vel_cov_ned_mps2)
+                  contact.hull_radius_m, pos_sigma_m=sigma, vel_cov_ned_mps2=contact.vel_cov_ned_mps2,
+                  antenna_ned_m=None if antenna is pos else antenna)
 
 
 def peer_report(fix: GlobalFix, sysid: int, to_ned: ToNed, t_s: float, disc_radius_m: float,

@@ -307,7 +307,8 @@ class Node:
             return None
         wall0 = time.perf_counter()
         eta, nu = state
-        self.tracker.set_own(eta[:2], body_to_ned(nu[:2], eta[2]), self.options.disc_radius_m)   # the cap's ranking
+        self.tracker.set_own(eta[:2], body_to_ned(nu[:2], eta[2]), self.options.disc_radius_m,   # the cap's ranking,
+                             self.options.hull_radius_m, t_s)                                  # inside-hull refusal
         obstacles = self.tracker.obstacles_at(t_s)
         g = self.settings.guidance
         in_band = {ob.ident for ob in obstacles       # a contact lost in here is held, not dropped

@@ -379,3 +379,46 @@ def test_that_the_source_preference_forgets_contacts_past_its_hold_under_a_flood
         pref.accept(f"mmsi:{k}", "nmea", k * 0.1)                # 10 new ships a second
         assert len(pref._last_preferred_s) <= 2048
     assert not pref.accept("mmsi:19999", "mavlink", 2000.0)      # the recent one is still held
+
+
+# -- plausibility -------------------------------------------------------------------------------
+def _at(ident, t_s, pos, sigma=1.0, antenna=None):
+    return Report(ident, t_s, np.array(pos, float), None, 3.5, 2.0, sigma,
+                  antenna_ned_m=None if antenna is None else np.array(antenna, float))
+
+
+def test_that_a_report_inside_our_hull_is_refused_and_counted_whatever_its_ident():
+    tracker = Tracker(TrackingSettings())
+    tracker.set_own(np.zeros(2), np.array([1.0, 0.0]), 3.5, hull_radius_m=1.0, t_s=10.0)
+    # at t = 10.5 we are at (0.5, 0): 0.3 m from there is inside our 1 m hull, 1.2 m is outside
+    assert tracker.update(_at("mmsi:1", 10.5, [0.8, 0.0])) is False
+    assert tracker.update(_at("sysid:2", 10.5, [0.5, -0.9])) is False
+    assert tracker.update(_at("mmsi:3", 10.5, [1.7, 0.0])) is True
+    # a hull centre 50 m off, derived from an AIS antenna that sits on us: refused too
+    assert tracker.update(_at("mmsi:4", 10.5, [50.0, 0.0], antenna=[0.5, 0.2])) is False
+    # a report 2 s from our known position is not judged (our track over 2 s is not known well enough)
+    assert tracker.update(_at("mmsi:5", 12.0, [0.0, 0.0])) is True
+    assert tracker.counters.implausible_inside_hull == 3
+    assert tracker.idents == ["mmsi:3", "mmsi:5"]
+
+
+def test_that_without_our_hull_radius_nothing_is_refused_as_inside_it():
+    tracker = Tracker(TrackingSettings())
+    tracker.set_own(np.zeros(2), np.zeros(2), 3.5)           # the table cap's call: no hull, no time
+    assert tracker.update(_at("mmsi:1", 0.0, [0.0, 0.0])) is True
+    assert tracker.counters.implausible_inside_hull == 0
+
+
+def test_that_a_teleport_faster_than_any_vessel_is_refused_and_never_restarts_the_track():
+    settings = TrackingSettings(max_jump_speed_mps=60.0, reinit_after=3)
+    tracker, t_last = steady_track(settings)                  # at (90, 0) at t = 45, pos sigma 1 m
+    before = tracker.state("sysid:2")
+    # 1 s later: 60 m/s * 1 s + 3 * (1 + 1) m = 66 m reach; 70 m away is a teleport, three times over
+    for _ in range(3):
+        assert tracker.update(_at("sysid:2", t_last + 1.0, [2.0 * t_last + 70.0, 0.0])) is False
+    assert tracker.counters.implausible_jump == 3
+    assert tracker.counters.duplicates == 0 and tracker.counters.reinitialised == 0
+    np.testing.assert_array_equal(tracker.state("sysid:2")[1], before[1])
+    # 60 m away can be a vessel (an unlikely one: the innovation gate refuses it instead)
+    assert tracker.update(_at("sysid:2", t_last + 1.0, [2.0 * t_last + 60.0, 0.0])) is False
+    assert tracker.counters.gated == 1 and tracker.counters.implausible_jump == 3

@@ -535,3 +535,17 @@ def test_that_a_lost_ship_heard_again_is_said_reacquired_and_the_starvation_over
     assert texts.index("COLAV MMSI 235012348 lost in band: holding") < texts.index("COLAV MMSI 235012348 reacquired")
     assert texts.index("COLAV AIS_VESSEL starved: MMSI 235012348") < texts.index("COLAV AIS_VESSEL back")
     assert not node.stats_dict()["ais"]["starvation"]["active"]
+
+
+def test_that_ais_reports_placed_on_our_own_hull_never_become_tracks_and_commanding_goes_on():
+    node, link, clock = make_node(guided_always=True)
+    ap = AutopilotMessages()
+    boot(node, ap, GUIDED)
+    # our hull is 2 m in radius; one forged ship on our position, one 1 m off it, one real ship 60 m east
+    sail(node, ap, clock, 10.0, 12.0, pos=(5.0, 0.0),
+         extra=lambda t: [ap.ais(235000001, 5.0, 0.0), ap.ais(235000002, 5.0, 1.0), ap.ais(235000003, 5.0, 60.0)])
+    assert node.tracker.idents == ["mmsi:235000003"]
+    # every report after our first control step is refused (the first ones arrive before we know where we are)
+    assert node.tracker.counters.implausible_inside_hull >= 2 * 18
+    assert node.stats_dict()["tracker"]["implausible_inside_hull"] == node.tracker.counters.implausible_inside_hull
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= 18
