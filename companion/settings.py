@@ -13,6 +13,7 @@ from companion.config import spec
 from companion.control.feedback_linearization import ControlSettings
 from companion.guidance.colregs import ColregsSettings
 from companion.guidance.supervisor import GuidanceSettings
+from companion.guided_turn import GuidedTurnSettings
 from companion.link.settings import LinkSettings
 from companion.tracking import TrackingSettings
 
@@ -27,6 +28,7 @@ class CompanionSettings:
     colregs: ColregsSettings = spec(ColregsSettings())
     tracking: TrackingSettings = spec(TrackingSettings())
     link: LinkSettings = spec(LinkSettings())
+    guided_turn: GuidedTurnSettings = spec(GuidedTurnSettings())
 
 
 def load_settings(path: str | Path = DEFAULT_PATH) -> CompanionSettings:

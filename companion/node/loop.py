@@ -41,6 +41,7 @@ from companion.node.position_watch import PositionWatch
 from companion.node.static_world import StaticWorld
 from companion.node.watchdog import LinkWatchdog
 from companion.geometry import body_to_ned
+from companion.guided_turn import GuidedTurn
 from companion.obstacle import disc_separation_m
 from companion.pilot import PilotMemory, PilotOutput, PilotParams, pilot_step
 from companion.settings import CompanionSettings
@@ -78,6 +79,7 @@ class Node:
         self.ais = AisFeeds(self.ls, settings.tracking, ais_inputs)   # direct NMEA (--ais) beside AIS_VESSEL
         self.watchdog = LinkWatchdog(self.ls.heartbeat_timeout_s, options.target_system)
         self.output = Output(link, self.ls.command_retry_s, clock)
+        self.guided_turn = GuidedTurn(settings.guided_turn)   # targets far off the bow asked in steps
         self.position = PositionWatch(self.ls.position_timeout_s)
         self.position_problem: str | None = None    # why commanding is held (own position not usable)
         self._position_was_ok = False
@@ -340,7 +342,7 @@ class Node:
             self.log(f"pilot step works again after {self.stats.counters['pilot_error']} errors in all")
         self.last_output = out
         if self.link_ok:
-            self._command(out)
+            self._command(out, eta, nu, [*obstacles, *shore])
         self.stats.cycle_us.add((time.perf_counter() - wall0) * 1e6)
         self.stats.record_step(out, previous, t_s)
         if out.mode != previous:
@@ -403,7 +405,7 @@ class Node:
         if self.recorder is not None:
             self.recorder.log_event(t_s, "WARN" if out.mode == "emergency" else "INFO", text, kind="mode")
 
-    def _command(self, out: PilotOutput) -> None:
+    def _command(self, out: PilotOutput, eta: np.ndarray, nu: np.ndarray, obstacles: Sequence) -> None:
         mav, ts, mode = self.link.mav, self.target_system, self.autopilot.custom_mode
         if self.operator_mode is not None:
             if mode not in takeover.TAKEOVER_MODES:
@@ -429,8 +431,24 @@ class Node:
             chans = encode.rc_channels(self.vessel.actuator, self.vessel.pwm, alloc.force_n, alloc.azimuth_rad)
             self.output.command(encode.rc_override(mav, ts, 1, chans))
         else:
-            vel = np.zeros(2) if out.mode == "arrived" else out.chosen_vel_ned_mps
+            vel = np.zeros(2) if out.mode == "arrived" else self._guided_velocity(out, eta, nu, obstacles)
             self.output.command(encode.velocity_target(mav, ts, 1, int(self.t_s * 1000), vel))
+
+    def _guided_velocity(self, out: PilotOutput, eta: np.ndarray, nu: np.ndarray, obstacles: Sequence) -> np.ndarray:
+        """The pilot's velocity, or with [guided_turn] the step toward it the autopilot can turn to."""
+        was = self.guided_turn.side
+        step = self.guided_turn.step(out.chosen_vel_ned_mps, eta[:2], float(eta[2]), float(np.hypot(nu[0], nu[1])),
+                                     self.options.disc_radius_m, obstacles)
+        if step.side != was and step.side != 0:
+            self.stats.count("guided_turn_steps")
+            short = (step.side > 0) == (step.offset_rad > 0)
+            text = (f"COLAV turn to {'starboard' if step.side > 0 else 'port'} in steps "
+                    f"({'short' if short else 'long'} way): target {np.degrees(abs(step.offset_rad)):.0f} deg off the bow")
+            self.log(text + (f", arcs {step.arc_separation_m[0]:.1f} / {step.arc_separation_m[1]:.1f} m"
+                             if step.side != 0 and np.isfinite(step.arc_separation_m).all() else ""))
+            if self.recorder is not None:
+                self.recorder.log_event(self.t_s, "INFO", text, kind="colav")
+        return step.vel_ned_mps
 
     # -- wall-clock duties ---------------------------------------------------------------------
     def tick(self) -> None:
