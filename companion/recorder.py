@@ -67,6 +67,9 @@ ROLE_OTHER = 9
 QP_NONE, QP_SOLVED, QP_FALLBACK = 0, 1, 2
 PATH_PERIOD_S = 1.0          # record_run: one path-so-far strip a second of sim time
 PATH_MAX_POINTS = 600        # paths are decimated to at most this many points
+LIVE_BATCH_SIM_S = 10.0      # LiveRecorder: one batch per this much sim time (without a viewer) ...
+LIVE_BATCH_MAX_WAIT_S = 10.0  # ... or per this much wall time, whichever comes first
+SEGMENT_MAX_CHUNKS = 10_000  # LiveRecorder: a new file segment after this many chunks (see LiveRecorder)
 SIGMA_SCALE = 2.0            # contact uncertainty drawn as a 2-sigma circle
 CIRCLE_SEGMENTS = 40         # a disc outline is a closed polygon of this many sides
 CONTACT_DASHES = 18          # a tracked contact's disc: this many dashes
@@ -561,11 +564,44 @@ def blueprint(vessels: Iterable[str] = (), *, perceived: bool = False, worst_t_s
 def _open(path: str | Path, app_id: str, recording_id: str | None, bp: rrb.Blueprint,
           viewer: str | None = None) -> rr.RecordingStream:
     """A stream to the file ``path`` and, with ``viewer`` (see viewer_url), to a running viewer too."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    _set_file(rec, path, bp, viewer)
+    return rec
+
+
+def _set_file(rec: rr.RecordingStream, path: str | Path, bp: rrb.Blueprint, viewer: str | None) -> None:
+    """Point ``rec`` at the file ``path`` (and the viewer); a file it wrote before is finished (footer written)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     sinks = [rr.FileSink(str(path))] + ([rr.GrpcSink(viewer_url(viewer))] if viewer else [])
     rec.set_sinks(*sinks, default_blueprint=bp)
-    return rec
+
+
+class _ChunkCounter:
+    """A RecordingStream that counts the chunks sent through it (each send_columns or log is one).
+
+    rerun's file sink keeps an index entry (~3 KB measured) of every chunk in memory until the file
+    is finished, to write the file's footer: a process's memory grows with the chunks of its open file."""
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self.rec = rec
+        self.chunks = 0
+
+    def send_columns(self, *a, **kw):
+        self.chunks += 1
+        return self.rec.send_columns(*a, **kw)
+
+    def log(self, *a, **kw):
+        self.chunks += 1
+        return self.rec.log(*a, **kw)
+
+    def __getattr__(self, name):
+        return getattr(self.rec, name)
+
+
+def segment_path(path: str | Path, k: int) -> Path:
+    """File of a live recording's k-th segment (k = 1: ``path`` itself; then ``name-002.rrd``, ...)."""
+    path = Path(path)
+    return path if k <= 1 else path.with_name(f"{path.stem}-{k:03d}{path.suffix}")
 
 
 def record_run(res, path: str | Path, recording_id: str | None = None, *, app_id: str = "usv_companion",
@@ -638,9 +674,44 @@ def record_run(res, path: str | Path, recording_id: str | None = None, *, app_id
     return Path(path)
 
 
+class _PathKeeper:
+    """A live path in bounded memory: every ``stride``-th point (at most 2 * PATH_MAX_POINTS of them,
+    evenly spaced: the stride doubles when they would be more) and the latest point."""
+
+    def __init__(self) -> None:
+        self.kept: list = []
+        self.stride = 1
+        self.n = 0
+        self.last = None
+
+    def add(self, points) -> None:
+        for p in points:
+            if self.n % self.stride == 0:
+                self.kept.append(p)
+            self.n += 1
+            self.last = p
+        while len(self.kept) > 2 * PATH_MAX_POINTS:
+            self.kept = self.kept[::2]
+            self.stride *= 2
+
+    def points(self) -> list:
+        """A new list: the kept points and the latest."""
+        tail = [self.last] if self.last is not None and (not self.kept or self.kept[-1] is not self.last) else []
+        return self.kept + tail
+
+
 class LiveRecorder:
     """Recorder for a real-time process. The caller only appends to a queue; a writer thread
-    batches into send_columns every ``period_s`` (default 0.5 s).
+    batches into send_columns: with a ``viewer``, every ``period_s`` (default 0.5 s) of wall time;
+    to a file alone, once the queue spans ``batch_sim_s`` of sim time or ``max_wait_s`` of wall time
+    has passed (few, large chunks: each chunk costs ~1.7 kB of file and ~3 kB of memory, below).
+
+    Bounded memory: rerun keeps an index entry of every chunk of the open file until it is finished,
+    so after ``segment_chunks`` chunks the recording goes on in a new file, ``name-002.rrd``,
+    ``name-003.rrd`` ... (:func:`segment_path`; ``paths`` lists them), the same recording id, each
+    with its own static styles and layout: open them together (``rerun own*.rrd``,
+    ``python -m tools.review own*.rrd``) and they are one recording. The own path drawn is thinned
+    to at most 2 * PATH_MAX_POINTS evenly spaced points (:class:`_PathKeeper`).
 
     ``vessel_name`` is the companion's own vessel (None for sim_bridge, which calls log_world).
     ``controlled``: names of controlled vessels, so log_world records only pairs with one of them
@@ -654,13 +725,21 @@ class LiveRecorder:
 
     def __init__(self, path: str | Path, *, app_id: str, recording_id: str | None, vessel_name: str | None,
                  period_s: float = 0.5, controlled: Sequence[str] = (), fleet: Sequence[str] = (),
-                 target_ned_m: Sequence[float] | None = None, viewer: str | None = None) -> None:
+                 target_ned_m: Sequence[float] | None = None, viewer: str | None = None,
+                 batch_sim_s: float = LIVE_BATCH_SIM_S, max_wait_s: float = LIVE_BATCH_MAX_WAIT_S,
+                 segment_chunks: int = SEGMENT_MAX_CHUNKS) -> None:
         self.path = Path(path)
+        self.paths = [self.path]
         self.vessel_name = vessel_name
         self.period_s = float(period_s)
+        self.batch_sim_s = 0.0 if viewer else float(batch_sim_s)   # live viewing: every period_s
+        self.max_wait_s = float(max_wait_s)
+        self.segment_chunks = int(segment_chunks)
+        self._viewer = viewer
+        self._last_write_wall = time.monotonic()
         self._controlled = set(controlled) or None
         self._layout_names = list(fleet) or ([vessel_name] if vessel_name else [])
-        self._rec = _open(path, app_id, recording_id, self._blueprint(None), viewer)
+        self._rec = _ChunkCounter(_open(path, app_id, recording_id, self._blueprint(None), viewer))
         self._named: set[str] = set()
         self._least: dict[str, tuple[float, float]] = {}    # series key -> (least Delta, its t_s)
         self._hull_margin: dict[str, float] = {}            # ship -> disc radius - hull radius
@@ -675,7 +754,7 @@ class LiveRecorder:
         self._stop = threading.Event()
         self._events = _VesselEvents()
         self._static_done: set[str] = set()
-        self._paths: dict[str, list] = collections.defaultdict(list)
+        self._paths: dict[str, _PathKeeper] = collections.defaultdict(_PathKeeper)
         self.writer_cpu_s = 0.0          # CPU time of the writer's batches (thread time)
         self.batches = 0
         self._thread = threading.Thread(target=self._run, name=f"recorder-{vessel_name or 'world'}", daemon=True)
@@ -700,10 +779,33 @@ class LiveRecorder:
     # -- writer side ---------------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            self._drain()
+            if self._due():
+                self._drain()
+
+    def _due(self) -> bool:
+        """A batch is due: the queue spans batch_sim_s of sim time, or max_wait_s of wall time went by."""
+        q = self._queue
+        if not q:
+            return False
+        try:
+            span = q[-1][1] - q[0][1]
+        except IndexError:    # emptied meanwhile
+            return False
+        return span >= self.batch_sim_s or time.monotonic() - self._last_write_wall >= self.max_wait_s
+
+    def _next_segment(self) -> None:
+        """Finish the file and go on in the next one (static styles and series names sent again there)."""
+        self.paths.append(segment_path(self.path, len(self.paths) + 1))
+        _set_file(self._rec.rec, self.paths[-1], self._blueprint(None), self._viewer)
+        self._rec.chunks = 0
+        self._static_done.clear()
+        self._named.clear()
 
     def _drain(self) -> None:
         with self._write_lock:
+            self._last_write_wall = time.monotonic()
+            if self._rec.chunks >= self.segment_chunks and self._queue:
+                self._next_segment()
             c0 = time.thread_time()
             items = []
             while True:
@@ -733,8 +835,10 @@ class LiveRecorder:
                 vel = rotate(float(nu[0]), float(nu[1]), float(eta[2]))
                 rows.append((t, eta, vel, disc, hull, out, obs))
             _scalars(rec, f"/vessels/{name}/nu", [r[0] for r in rows], [c[3] for c in cycles])
-            seps = _send_vessel_cycles(rec, name, rows, self._events, self._paths[name], [rows[-1][0]],
+            seps = _send_vessel_cycles(rec, name, rows, self._events, self._paths[name].points(), [rows[-1][0]],
                                        named=self._named)
+            eta_b = np.array([r[1] for r in rows], dtype=float).reshape(-1, 3)
+            self._paths[name].add(chart_xy(eta_b[:, 0], eta_b[:, 1]))
             for ident, pts in seps.items():
                 tr, dr = zip(*pts)
                 self._note_least(f"{name}~{ident}", np.asarray(tr), np.asarray(dr))
@@ -773,10 +877,11 @@ class LiveRecorder:
             _scalars(rec, f"/world/{n}/eta", tt[n], eta)
             _send_map_pose(rec, f"/world/{n}", tt[n], eta, *radii[n], col,
                            overlap=np.array([hit_at[n].get(x, False) for x in tt[n]], dtype=bool))
-            pts = self._paths[n]
-            pts.extend(chart_xy(eta[:, 0], eta[:, 1]))
+            xy = chart_xy(eta[:, 0], eta[:, 1])
+            pts = self._paths[n].points() + list(xy)
             if len(pts) > 1:
                 _send_paths(rec, f"/world/{n}/path", [tt[n][-1]], [_decimate(np.asarray(pts))], col)
+            self._paths[n].add(xy)
         if full:
             seps = _send_separations(rec, tf, names, eta_full, {n: radii[n][0] for n in names}, self._controlled,
                                      self._named)

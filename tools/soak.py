@@ -3,10 +3,12 @@
     python -m tools.soak --hours 6 --speedup 20 [--ships 120] [--out DIR]
 
 The scenario (written to DIR/soak.toml) has our boat sailing north towards a goal it does not reach
-in the run, and ``--ships`` traffic ships, one meeting our route every ``hours * 3600 / ships`` s,
-crossing it from east or west at 1 m/s with a miss distance of -30..30 m: each comes into range,
-is tracked, often meets us in the COLREGs or emergency band, and leaves; the track table (cap 32)
-keeps the most threatening of the whole fleet, so contacts enter and leave it all the time.
+in the run, and ``--ships`` traffic ships at 1 m/s, one meeting us every ``hours * 3600 / ships`` s,
+in turn: head-on down our route and overtaking up it from behind (both within 15 m of the route:
+they meet us in the COLREGs band wherever we are, however much avoidance slowed us), and crossing
+from east or west, aimed at where we should be then (miss distance -30..30 m, if we are on time).
+Each comes into range, is tracked, meets us and leaves; the track table (cap 32) keeps the most
+threatening of the whole fleet, so contacts enter and leave it all the time.
 
 sim_bridge and the companion are separate processes; a TCP proxy between them times, for each fix
 (GLOBAL_POSITION_INT, by its time_boot_ms), how long until the companion's command stamped with it
@@ -41,24 +43,36 @@ OWN_SPEED_MPS = 0.4          # the companion's cruise speed (config/companion.to
 TRAFFIC_SPEED_MPS = 1.0
 
 
+KINDS = ("head_on", "crossing", "overtaking")
+LATERAL_OFFSET_M = 15.0      # head-on and overtaking ships pass within this of our route: inside the COLREGs band
+CROSSING_MISS_M = 30.0
+
+
 def soak_scenario(hours: float, ships: int, seed: int) -> str:
     """The scenario TOML (see the module docstring)."""
     rng = random.Random(seed)
     duration = hours * 3600.0
     lines = [f'name = "soak-{hours:g}h"', f"duration_s = {duration + 60.0:.0f}",
-             'description = "tools.soak: our boat sails north, traffic crosses its route all the time"', "",
+             'description = "tools.soak: our boat sails north, traffic meets it all the time"', "",
              "[[vessel]]", 'name = "own"', "position_m = [0.0, 0.0]", "heading_deg = 0.0",
              f"target_m = [{OWN_SPEED_MPS * duration * 2 + 1000:.0f}.0, 0.0]", "disc_radius_m = 3.5",
              "hull_radius_m = 2.0"]
     period = duration / ships
+    v, u = OWN_SPEED_MPS, TRAFFIC_SPEED_MPS
     for k in range(ships):
         t_meet = 60.0 + period * (k + rng.random() * 0.5)
-        north = OWN_SPEED_MPS * t_meet * 0.8 + rng.uniform(-30.0, 30.0)   # 0.8: avoidance slows us down
-        side = 1.0 if k % 2 == 0 else -1.0
-        east = side * TRAFFIC_SPEED_MPS * t_meet
+        kind = KINDS[k % len(KINDS)]
+        if kind == "head_on":       # down our route: meets us wherever we are, whatever our speed
+            north, east, heading = (v + u) * t_meet, rng.uniform(-LATERAL_OFFSET_M, LATERAL_OFFSET_M), 180.0
+        elif kind == "overtaking":  # up our route from behind, faster than us: catches up whatever our speed
+            north, east, heading = (v - u) * t_meet, rng.uniform(-LATERAL_OFFSET_M, LATERAL_OFFSET_M), 0.0
+        else:                       # across it, aimed at where we should be then (a miss if we are late or early)
+            side = 1.0 if (k // len(KINDS)) % 2 == 0 else -1.0
+            north = v * t_meet + rng.uniform(-CROSSING_MISS_M, CROSSING_MISS_M)
+            east, heading = side * u * t_meet, 270.0 if side > 0 else 90.0
         lines += ["", "[[vessel]]", f'name = "ship{k:03d}"', "controlled = false",
-                  f"position_m = [{north:.1f}, {east:.1f}]", f"heading_deg = {270.0 if side > 0 else 90.0}",
-                  f"speed_mps = {TRAFFIC_SPEED_MPS}", "disc_radius_m = 3.5", "hull_radius_m = 2.0"]
+                  f"position_m = [{north:.1f}, {east:.1f}]", f"heading_deg = {heading}",
+                  f"speed_mps = {u}", "disc_radius_m = 3.5", "hull_radius_m = 2.0"]
     return "\n".join(lines) + "\n"
 
 
@@ -129,6 +143,9 @@ def run_soak(hours: float, speedup: float, ships: int, out: Path, seed: int = 1,
                  "--duration", f"{hours * 3600.0 + 30.0:.0f}"], out / "sim.log")
     procs = [sim]
     record, stats = out / "own.rrd", out / "own.stats.json"
+
+    def recorded() -> int:   # every segment of the live recording (companion.recorder.segment_path)
+        return sum(p.stat().st_size for p in out.glob("own*.rrd"))
     hourly: list[dict] = []
     t_wall0 = time.monotonic()
     try:
@@ -145,8 +162,7 @@ def run_soak(hours: float, speedup: float, ships: int, out: Path, seed: int = 1,
             if sim_h >= next_hour and proxy.commands >= 100:    # hour 0: once the companion is commanding
                 hourly.append({"sim_hour": next_hour, "wall_s": round(time.monotonic() - t_wall0, 1),
                                "rss_kb_companion": rss_kb(comp.pid), "rss_kb_sim_bridge": rss_kb(sim.pid),
-                               "recording_bytes": record.stat().st_size if record.exists() else 0,
-                               "commands": proxy.commands})
+                               "recording_bytes": recorded(), "commands": proxy.commands})
                 print(f"soak: simulated hour {next_hour} of {hours:g} at {hourly[-1]['wall_s']:.0f} s wall: "
                       f"companion RSS {hourly[-1]['rss_kb_companion']} kB", file=sys.stderr, flush=True)
                 next_hour += 1
@@ -155,7 +171,7 @@ def run_soak(hours: float, speedup: float, ships: int, out: Path, seed: int = 1,
             time.sleep(1.0)
         end = {"sim_hour": round(proxy.last_fix_ms / 3_600_000, 3), "wall_s": round(time.monotonic() - t_wall0, 1),
                "rss_kb_companion": rss_kb(comp.pid), "rss_kb_sim_bridge": rss_kb(sim.pid),
-               "recording_bytes": record.stat().st_size if record.exists() else 0, "commands": proxy.commands}
+               "recording_bytes": recorded(), "commands": proxy.commands}
         alive = comp.poll() is None and sim.poll() is None
     finally:
         stop_all(procs)
@@ -170,9 +186,10 @@ def run_soak(hours: float, speedup: float, ships: int, out: Path, seed: int = 1,
         "hourly": hourly, "end": end,
         "rss_kb_companion": [hourly[0]["rss_kb_companion"] if hourly else None, end["rss_kb_companion"]],
         "rss_kb_sim_bridge": [hourly[0]["rss_kb_sim_bridge"] if hourly else None, end["rss_kb_sim_bridge"]],
-        "recording_bytes": record.stat().st_size if record.exists() else None,
-        "recording_bytes_per_sim_hour": round((record.stat().st_size if record.exists() else 0) / sim_hours),
-        "companion": {k: st.get(k) for k in ("cycle_us", "time_in_mode_s", "min_separation_seen_m", "commands_sent",
+        "recording_bytes": recorded() if record_run else None,
+        "recording_files": len(list(out.glob("own*.rrd"))),
+        "recording_bytes_per_sim_hour": round(recorded() / sim_hours),
+        "companion": {k: st.get(k) for k in ("cycle_us", "cycle_us_per_hour", "time_in_mode_s", "time_in_mode_s_per_hour", "min_separation_seen_m", "commands_sent",
                                              "link_losses", "tracker", "autopilot_clock", "counters",
                                              "mode_changes_dropped")},
         "companion_mode_changes": len(st.get("mode_changes", [])),

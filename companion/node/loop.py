@@ -344,7 +344,7 @@ class Node:
         self.last_output = out
         if self.link_ok:
             self._command(out, eta, nu, [*obstacles, *shore])
-        self.stats.cycle_us.add((time.perf_counter() - wall0) * 1e6)
+        self.stats.add_cycle(t_s, (time.perf_counter() - wall0) * 1e6)
         self.stats.record_step(out, previous, t_s)
         if out.mode != previous:
             self._mode_changed(out, t_s)

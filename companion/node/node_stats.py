@@ -2,7 +2,8 @@
 
 Memory stays flat however long the process runs: timings go into fixed-size reservoirs
 (:class:`Timing`), and the mode-change log keeps its first ``MODE_CHANGES_KEPT`` entries and
-counts the rest.
+counts the rest; per-hour figures (cycle time, time in each mode, by the autopilot clock's hour)
+are kept for the last ``HOURS_KEPT`` hours.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from companion.qp import percentile_us
 
 RESERVOIR_SIZE = 4096
 MODE_CHANGES_KEPT = 10_000
+HOURLY_RESERVOIR_SIZE = 1024
+HOURS_KEPT = 48             # per-hour figures of the last this many hours of autopilot time
 
 
 class Timing:
@@ -70,6 +73,17 @@ class NodeStats:
     qp_fallbacks: int = 0
     mode_changes: list[tuple[float, str, str]] = field(default_factory=list)
     mode_changes_dropped: int = 0
+    cycle_us_hourly: dict[int, Timing] = field(default_factory=dict)
+    mode_s_hourly: dict[int, dict[str, float]] = field(default_factory=dict)
+
+    def add_cycle(self, t_s: float, us: float) -> None:
+        """One control step's wall time (us) at autopilot time t_s: overall and in its hour."""
+        self.cycle_us.add(us)
+        h = int(t_s // 3600.0)
+        if h not in self.cycle_us_hourly:
+            self.cycle_us_hourly[h] = Timing(HOURLY_RESERVOIR_SIZE, seed=100 + h)
+            _keep_last(self.cycle_us_hourly)
+        self.cycle_us_hourly[h].add(us)
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -88,6 +102,11 @@ class NodeStats:
         """Account one pilot step at autopilot time t_s; the time since the last step goes to ``previous_mode``."""
         if self.last_control_s is not None:
             self.time_in_mode_s[previous_mode] += t_s - self.last_control_s
+            h = int(t_s // 3600.0)
+            if h not in self.mode_s_hourly:
+                self.mode_s_hourly[h] = {m: 0.0 for m in MODES}
+                _keep_last(self.mode_s_hourly)
+            self.mode_s_hourly[h][previous_mode] += t_s - self.last_control_s
         if self.first_control_s is None:
             self.first_control_s = t_s
         self.last_control_s = t_s
@@ -121,7 +140,15 @@ class NodeStats:
             "qp_us": [round(x, 2) for x in self.qp_us.samples], "qp_solves": self.qp_us.n,
             "alloc_us": [round(x, 2) for x in self.alloc_us.samples], "alloc_calls": self.alloc_us.n,
             "qp": self.qp_us.summary(), "alloc": self.alloc_us.summary(), "cycle_us": self.cycle_us.summary(),
+            "cycle_us_per_hour": {str(h): t.summary() for h, t in sorted(self.cycle_us_hourly.items())},
+            "time_in_mode_s_per_hour": {str(h): dict(m) for h, m in sorted(self.mode_s_hourly.items())},
             "qp_fallbacks": self.qp_fallbacks,
             "mode_changes": self.mode_changes, "mode_changes_dropped": self.mode_changes_dropped,
             "counters": dict(sorted(self.counters.items())),
         }
+
+
+def _keep_last(hourly: dict) -> None:
+    """Drop the oldest hours past HOURS_KEPT (a process may run for months)."""
+    while len(hourly) > HOURS_KEPT:
+        del hourly[min(hourly)]

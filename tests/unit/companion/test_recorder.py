@@ -408,3 +408,50 @@ def test_that_scenario_zones_become_outlines_of_the_right_shape():
     polys = zone_polygons([polygon_zone("exclusion", [[0, 0], [10, 0], [0, 10]], "pier"), circle_zone("exclusion", [5, 5], 2.0)])
     assert set(polys) == {"pier", "zone1"} and polys["pier"].shape == (3, 2)
     assert np.allclose(np.hypot(*(polys["zone1"] - [5, 5]).T), 2.0)
+
+
+def test_that_a_long_live_recording_goes_on_in_segments_of_bounded_chunks_that_read_back_as_one(tmp_path):
+    # rerun keeps an index entry of every chunk of the open file in memory: the open file's chunks are the bound
+    path = tmp_path / "own.rrd"
+    rec = recorder.LiveRecorder(path, app_id="usv_companion", recording_id="seg", vessel_name="own", period_s=0.01,
+                                batch_sim_s=2.0, max_wait_s=1e6, segment_chunks=150)
+    obs = [Obstacle("mmsi:235000001", np.array([10.0, 0.0]), np.zeros(2), 3.0, 2.0, pos_sigma_m=0.5)]
+    n = 600
+    for k in range(n):
+        t = 0.1 * k
+        rec.log_cycle(t, np.array([0.05 * k, 0.0, 0.0]), np.array([0.5, 0.0, 0.0]), 3.5, 2.0, make_output(t), obs)
+        if k % 20 == 19:
+            time.sleep(0.03)       # the writer batches meanwhile (every 2 s of sim time: 20 cycles)
+    rec.close()
+    assert rec.paths[0] == path and rec.paths[1] == tmp_path / "own-002.rrd"
+    assert len(rec.paths) >= 3 and set(tmp_path.glob("own*.rrd")) == set(rec.paths)
+    chunks = [sum(1 for _ in RrdReader(f).stream()) for f in rec.paths]
+    one_batch = 40     # chunks of one batch here (~30 entities), the most a segment can run past the bound
+    assert max(chunks) <= 150 + one_batch, chunks
+    t_all = np.concatenate([series(read(f)["/vessels/own/eta"])[0] for f in rec.paths])
+    assert np.sort(t_all) == pytest.approx([0.1 * k for k in range(n)])       # every cycle, once
+    for f in rec.paths:    # each segment has its own static styles: it can be opened alone
+        assert any(ch.is_static for ch in read(f)["/vessels/own/map/hull"])
+
+
+def test_that_a_file_only_live_recording_batches_by_sim_time_not_wall_time(tmp_path):
+    rec = recorder.LiveRecorder(tmp_path / "own.rrd", app_id="a", recording_id="r", vessel_name="own",
+                                period_s=1e6, batch_sim_s=5.0, max_wait_s=1e6)
+    for k in range(49):
+        rec.log_cycle(0.1 * k, np.zeros(3), np.zeros(3), 3.5, 2.0, make_output(0.1 * k), [])
+    assert not rec._due()                      # 4.8 s of sim time queued
+    rec.log_cycle(5.0, np.zeros(3), np.zeros(3), 3.5, 2.0, make_output(5.0), [])
+    assert rec._due()
+    rec.close()
+
+
+def test_that_a_live_path_stays_bounded_evenly_spaced_and_ends_at_the_latest_point():
+    keeper = recorder._PathKeeper()
+    for start in range(0, 10_000, 37):     # batches of 37 points, x = point index
+        keeper.add([np.array([float(i), 0.0]) for i in range(start, min(start + 37, 10_000))])
+    pts = keeper.points()
+    assert len(pts) <= 2 * recorder.PATH_MAX_POINTS + 1
+    x = np.array([p[0] for p in pts])
+    assert x[0] == 0.0 and x[-1] == 9999.0
+    gaps = np.diff(x[:-1])
+    assert np.all(gaps == keeper.stride) and keeper.stride >= 8

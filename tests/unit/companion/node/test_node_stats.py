@@ -114,3 +114,25 @@ def test_that_the_whole_stats_stay_flat_over_a_million_recorded_steps():
     d = st.to_dict()
     assert d["alloc_calls"] == d["qp_solves"] == 1_000_000
     assert abs(sizes[1_000_000] - sizes[200_000]) < 1024, sizes
+
+
+def test_that_cycle_time_and_mode_time_are_also_kept_per_hour_for_the_last_hours_only():
+    from companion.node.node_stats import HOURS_KEPT, NodeStats
+    st = NodeStats()
+    for h in range(HOURS_KEPT + 5):
+        st.add_cycle(3600.0 * h + 10.0, 100.0 + h)
+        st.add_cycle(3600.0 * h + 20.0, 300.0 + h)
+    d = st.to_dict()["cycle_us_per_hour"]
+    assert len(d) == HOURS_KEPT and min(map(int, d)) == 5          # the oldest five dropped
+    assert d["7"]["n"] == 2 and d["7"]["max"] == 307.0
+    assert st.cycle_us.n == 2 * (HOURS_KEPT + 5)                     # the whole-run figure is not pruned
+
+
+def test_that_time_in_each_mode_is_split_by_the_hour_it_was_spent_in():
+    st = NodeStats()
+    st.record_step(step("free"), "free", 3590.0)
+    st.record_step(step("colregs"), "free", 3600.5)        # 10.5 s free, counted in hour 1 (its end)
+    st.record_step(step("colregs"), "colregs", 3620.5)     # 20 s colregs in hour 1
+    per_hour = st.to_dict()["time_in_mode_s_per_hour"]
+    assert per_hour["1"]["free"] == pytest.approx(10.5) and per_hour["1"]["colregs"] == pytest.approx(20.0)
+    assert sum(st.time_in_mode_s.values()) == pytest.approx(30.5)
