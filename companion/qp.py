@@ -2,8 +2,10 @@
 
     minimize 0.5 x' H x + g' x   subject to   lo <= A x <= hi
 
-Rows with ``lo == hi`` are equalities; infinite bounds are allowed. Three well-kept
-backends: ``daqp`` (default: fastest and exact on these small dense problems, see
+Rows with ``lo == hi`` are equalities; infinite bounds are allowed. Backends: ``planar``
+(exact for two variables, the decentralized avoidance QP: the incremental algorithm of
+RVO2's ``linearProgram2``, compiled; a problem of more variables goes to daqp), and three
+well-kept solvers: ``daqp`` (fastest and exact on these small dense problems, see
 ``tools/bench.py`` and the README), ``quadprog`` (independent cross-check) and ``proxsuite``
 (the project's named solver, run with a duality-gap check because its default tolerances
 return wrong answers here, see docs/libraries.md). The status is checked on every
@@ -12,16 +14,18 @@ solve; a failed solve is reported as such, never returned as if it were optimal.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Literal
 
 import daqp
+import numba
 import numpy as np
 import quadprog
 
-Backend = Literal["daqp", "quadprog", "proxsuite"]
-BACKENDS: tuple[Backend, ...] = ("daqp", "quadprog", "proxsuite")
+Backend = Literal["planar", "daqp", "quadprog", "proxsuite"]
+BACKENDS: tuple[Backend, ...] = ("planar", "daqp", "quadprog", "proxsuite")
 Status = Literal["optimal", "infeasible", "failed"]
 
 
@@ -42,6 +46,17 @@ class QpResult:
 def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray | None = None, lo: np.ndarray | None = None,
              hi: np.ndarray | None = None, *, backend: Backend = "daqp") -> QpResult:
     """Solve the QP above. H (n, n) positive definite, g (n,), A (m, n), lo and hi (m,)."""
+    if (backend == "planar" and type(A) is np.ndarray and type(g) is np.ndarray and type(H) is np.ndarray
+            and type(lo) is np.ndarray and type(hi) is np.ndarray and g.shape == (2,) and A.ndim == 2
+            and A.shape[1] == 2 and A.shape[0] == lo.shape[0] == hi.shape[0] and H.shape == (2, 2)):
+        # the avoidance QPs' path, many per step: the arrays as given (numba checks their types), no copies
+        x = np.empty(2)
+        t0 = time.perf_counter()
+        code = _planar_kernel(H, g, A, lo, hi, PRIMAL_TOL, x)
+        us = (time.perf_counter() - t0) * 1e6
+        if code == 0 and not (math.isfinite(x[0]) and math.isfinite(x[1])):
+            code = 2
+        return QpResult(x, _PLANAR_STATUS[code], us, "planar")
     H = np.ascontiguousarray(H, dtype=float)
     g = np.ascontiguousarray(g, dtype=float)
     n = g.shape[0]
@@ -50,6 +65,8 @@ def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray | None = None, lo: np.n
     A = np.ascontiguousarray(A, dtype=float)
     lo = np.full(A.shape[0], -np.inf) if lo is None else np.asarray(lo, dtype=float)
     hi = np.full(A.shape[0], np.inf) if hi is None else np.asarray(hi, dtype=float)
+    if backend == "planar" and n != 2:
+        backend = "daqp"     # planar solves two variables only (documented above)
     t0 = time.perf_counter()
     try:
         x, status = _SOLVERS[backend](H, g, A, lo, hi)
@@ -63,13 +80,96 @@ def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray | None = None, lo: np.n
     return QpResult(x, status, us, backend)
 
 
+PRIMAL_TOL = 1e-9   # a row holds if A x >= lo - PRIMAL_TOL (and <= hi + PRIMAL_TOL): daqp's primal_tol below
+
+
+_PLANAR_STATUS: tuple[Status, ...] = ("optimal", "infeasible", "failed")
+
+
+def _planar(H, g, A, lo, hi):
+    x = np.empty(2)
+    return x, _PLANAR_STATUS[_planar_kernel(H, g, A, lo, hi, PRIMAL_TOL, x)]
+
+
+@numba.njit(cache=True)
+def _planar_kernel(H, g, A, lo, hi, tol, x):  # pragma: no cover (compiled; tests/unit/companion/test_qp_planar.py)
+    """Exact 2-variable QP: x (2,) filled, returns 0 optimal, 1 infeasible, 2 failed (H not positive definite).
+
+    With H = c L L' (L = [[1, 0], [l10, l11]]) and y = L' x the objective is c |y - y0|^2 / 2 + const,
+    y0 = -L^-1 g / c, and a row a . x >= b is n . y >= b with n = L^-1 a. The incremental algorithm
+    (de Berg et al., Computational Geometry, ch. 4; RVO2's linearProgram2): y starts at y0; each half-plane in turn that
+    the current y violates (by more than tol) moves y to the nearest point of its boundary line that
+    meets every earlier half-plane (an interval of the line). This is exact: when the optimum over
+    the first i - 1 half-planes violates half-plane i, the optimum over the first i lies on its line
+    (strict convexity). Worst case O(m^2) for m rows; a row already met costs one dot product.
+    """
+    # H = c L L' with L = [[1, 0], [l10, l11]]: for H = c I (the avoidance QP) L = I exactly, no rounding
+    c = H[0, 0]
+    if not (c > 0.0):
+        return 2
+    l10 = 0.5 * (H[0, 1] + H[1, 0]) / c
+    d11 = H[1, 1] / c - l10 * l10
+    if not (d11 > 0.0):
+        return 2
+    l11 = math.sqrt(d11)
+    m = A.shape[0]
+    # half-planes N[j] . y >= C[j] (a finite hi is -a . x >= -hi)
+    N = np.empty((2 * m, 2))
+    C = np.empty(2 * m)
+    q = 0
+    for i in range(m):
+        n0 = A[i, 0]
+        n1 = (A[i, 1] - l10 * n0) / l11
+        if lo[i] > -math.inf:
+            N[q, 0], N[q, 1], C[q] = n0, n1, lo[i]
+            q += 1
+        if hi[i] < math.inf:
+            N[q, 0], N[q, 1], C[q] = -n0, -n1, -hi[i]
+            q += 1
+    z0 = -g[0] / c
+    y0 = np.array([z0, (-g[1] / c - l10 * z0) / l11])     # -L^-1 g / c
+    y = y0.copy()
+    for i in range(q):
+        n0, n1 = N[i, 0], N[i, 1]
+        if n0 * y[0] + n1 * y[1] >= C[i] - tol:
+            continue
+        nn = n0 * n0 + n1 * n1
+        if not (nn > 0.0):      # 0 . y >= C[i] > tol: no y meets it
+            return 1
+        norm = math.sqrt(nn)
+        p0, p1 = n0 * C[i] / nn, n1 * C[i] / nn        # the line's point nearest the origin
+        d0, d1 = -n1 / norm, n0 / norm                  # its unit direction
+        t_lo, t_hi = -math.inf, math.inf
+        for j in range(i):
+            den = N[j, 0] * d0 + N[j, 1] * d1
+            num = C[j] - (N[j, 0] * p0 + N[j, 1] * p1)
+            if abs(den) <= 1e-15 * math.sqrt(N[j, 0] * N[j, 0] + N[j, 1] * N[j, 1]):
+                if num > tol:    # parallel and on the wrong side everywhere along the line
+                    return 1
+                continue
+            if den > 0.0:
+                t_lo = max(t_lo, num / den)
+            else:
+                t_hi = min(t_hi, num / den)
+        if t_lo > t_hi:
+            if (t_lo - t_hi) > tol:       # the earlier half-planes leave no point of this line
+                return 1
+            t = 0.5 * (t_lo + t_hi)       # empty by rounding only (touching rows): their common point
+        else:
+            t = min(max(d0 * (y0[0] - p0) + d1 * (y0[1] - p1), t_lo), t_hi)
+        y[0], y[1] = p0 + t * d0, p1 + t * d1
+    x[1] = y[1] / l11
+    x[0] = y[0] - l10 * x[1]
+    return 0
+
+
 def _daqp(H, g, A, lo, hi):
     m = A.shape[0]
     sense = np.zeros(m, dtype=np.int32)
     sense[lo == hi] = 5
     # daqp wants finite-or-inf float bounds; it treats +-1e30 and inf alike.
     x, _fval, exitflag, _info = daqp.solve(H, g, A, np.ascontiguousarray(hi), np.ascontiguousarray(lo), sense,
-                                           primal_tol=1e-9)
+                                           primal_tol=PRIMAL_TOL)
     if exitflag >= 1:
         return np.asarray(x), "optimal"
     return np.asarray(x), "infeasible" if exitflag in (-1, -2) else "failed"
@@ -122,7 +222,7 @@ def _proxsuite(H, g, A, lo, hi):
     return x, "failed"
 
 
-_SOLVERS = {"daqp": _daqp, "quadprog": _quadprog, "proxsuite": _proxsuite}
+_SOLVERS = {"planar": _planar, "daqp": _daqp, "quadprog": _quadprog, "proxsuite": _proxsuite}
 
 
 def percentile_us(samples: list[float], q: float) -> float:

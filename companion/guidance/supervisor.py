@@ -50,7 +50,7 @@ class GuidanceSettings:
     slowdown_time_s: float = spec(5.0, unit="s", lo=0.0, lo_open=True,
                                   doc="|U| = min(cruise, distance to target / slowdown_time)")
     sensing_range_m: float = spec(60.0, unit="m", lo=0.0, lo_open=True, doc="obstacles beyond are ignored")
-    qp_backend: Backend = "daqp"
+    qp_backend: Backend = "planar"
     form: Literal["decentralized", "centralized"] = "decentralized"
     method: Method = spec("velocity_obstacle", doc="avoidance constraint: paper (eq. 9-11, radial) | "
                           "velocity_obstacle (collision-cone edge, side by the rules)")

@@ -58,7 +58,7 @@ def test_that_an_array_element_error_names_its_index(tmp_path):
 
 def test_that_a_literal_choice_lists_the_options(tmp_path):
     p = write(tmp_path, '[guidance]\nqp_backend = "cplex"\n')
-    with pytest.raises(ConfigError, match=r"guidance\.qp_backend: expected one of 'daqp', 'quadprog', 'proxsuite'"):
+    with pytest.raises(ConfigError, match=r"guidance\.qp_backend: expected one of 'planar', 'daqp', 'quadprog', 'proxsuite'"):
         load_settings(p)
 
 
