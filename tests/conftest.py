@@ -36,6 +36,12 @@ def pytest_configure(config):
     _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
     redundant_cutoffs(np.zeros(2), np.zeros(2), 1.0, [], radial=frozenset(), horizon_s=25.0, margin_m=1.0,
                       max_speed_mps=0.5, stacked=(P, V, R))
+    from companion.guidance.avoidance import avoid_cones  # the planar QP and the compiled cone QP
+    from companion.obstacle import Obstacle
+
+    near = Obstacle("w", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 1.0, 0.5)
+    avoid_cones(np.array([0.3, 0.0]), np.zeros(2), 1.0, [near], sides={}, horizon_s=25.0, h_s=6.0, margin_m=0.3,
+                max_speed_mps=0.5, backend="planar")
 
 
 @pytest.fixture(scope="session")

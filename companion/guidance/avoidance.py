@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numba
 import numpy as np
 
+from companion.guidance import cone_kernel
 from companion.obstacle import Obstacle
 from companion.qp import Backend, solve_qp
 from companion.zones import is_zone_ident
@@ -397,6 +399,39 @@ class ConeAvoidance:
     unavoidable: tuple[str, ...]
 
 
+COMPILED_CONES = True    # avoid_cones with the planar backend: the compiled twin of its loop (cone_kernel)
+_SIDE_NAMES: tuple[Side, Side] = ("port", "starboard")
+
+
+def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
+                          horizon_s, h_s, margin_m, max_speed_mps, stacked) -> ConeAvoidance | None:
+    """avoid_cones' answer from companion.guidance.cone_kernel when it is optimal; None: run the Python loop
+    (no velocity left, or a decision within rounding of its threshold)."""
+    k = len(obstacles)
+    if stacked is None:
+        stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
+                   np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
+                   np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
+    codes = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
+    asked = np.array([codes[sides.get(ob.ident)] for ob in obstacles], dtype=np.int64)
+    is_radial = np.array([ob.ident in radial for ob in obstacles], dtype=np.bool_) if radial else np.zeros(k, np.bool_)
+    cost = np.array([departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST) for ob in obstacles], dtype=float)
+    x = np.empty(2)
+    side_out, changed, threat = np.empty(k, np.int64), np.empty(k, np.bool_), np.empty(k, np.bool_)
+    t0 = time.perf_counter()
+    status, active = cone_kernel.cone_qp(
+        stacked[0], stacked[1], stacked[2], is_radial, asked, cost, float(own_pos_ned_m[0]), float(own_pos_ned_m[1]),
+        float(own_disc_radius_m), float(U[0]), float(U[1]), float(horizon_s), float(h_s), float(margin_m),
+        float(max_speed_mps), MAX_SIDE_CHOICES, _OCT, x, side_out, changed, threat)
+    us = (time.perf_counter() - t0) * 1e6
+    if status != 0:
+        return None
+    sides_kept = {ob.ident: _SIDE_NAMES[c] for ob, c in zip(obstacles, side_out) if c >= 0}
+    departed = tuple(ob.ident for ob, ch, c in zip(obstacles, changed, side_out)
+                     if ch and sides.get(ob.ident) is not None and _SIDE_NAMES[c] != sides.get(ob.ident))
+    return ConeAvoidance(AvoidanceResult(x, "optimal", False, int(active), us), sides_kept, departed, ())
+
+
 def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                 obstacles: Sequence[Obstacle], *, sides: dict[str, Side | None], radial: frozenset[str] = frozenset(),
                 departure_cost: dict[str, float] | None = None, horizon_s: float, h_s: float, margin_m: float,
@@ -418,6 +453,12 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                                 margin_m=margin_m, max_speed_mps=max_speed_mps, stacked=stacked)
         if far.any():
             obstacles = [ob for ob, f in zip(obstacles, far) if not f]
+    if backend == "planar" and COMPILED_CONES:
+        fast = _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
+                                     horizon_s, h_s, margin_m, max_speed_mps,
+                                     stacked if obstacles is everyone else None)
+        if fast is not None:
+            return fast
     rows: list[ConeRow] = []
     for ob in obstacles:
         if ob.ident in radial:

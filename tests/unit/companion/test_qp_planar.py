@@ -83,8 +83,9 @@ def test_parallel_rows_and_a_zero_row():
     inf = np.full(2, np.inf)
     assert solve_qp(H, g, A, np.array([1.0, 2.0]), inf, backend="planar").x == pytest.approx([2.0, 0.0], abs=1e-15)
     assert solve_qp(H, g, A, np.array([1.0, -np.inf]), np.array([np.inf, 0.0]), backend="planar").status == "infeasible"
-    assert solve_qp(H, g, np.zeros((1, 2)), np.array([1.0]), np.array([np.inf]), backend="planar").status == "infeasible"
-    assert solve_qp(H, g, np.zeros((1, 2)), np.array([-1.0]), np.array([np.inf]), backend="planar").ok
+    zero_row = np.zeros((1, 2))
+    assert solve_qp(H, g, zero_row, np.array([1.0]), np.array([np.inf]), backend="planar").status == "infeasible"
+    assert solve_qp(H, g, zero_row, np.array([-1.0]), np.array([np.inf]), backend="planar").ok
 
 
 def test_more_variables_go_to_daqp_and_an_indefinite_hessian_fails():
