@@ -164,6 +164,15 @@ class Allocator:
             self._az_index, self._fixed_index, self._az_lo, self._az_hi, self._step, self._T0_pinv, self._T0t_pinv,
             self._lo_all, self._hi_all, self._w_all, self._B, self._w_az, self._f_pos, self._f_neg, self._kappa,
             self._t, self._w_fx, self._fx_lo, self._fx_hi, 0.5 / settings.slack_weight, self._cost_bound())
+        # the same constants packed into one int and one float array: numba checks the type of every
+        # argument on every call, some 0.2 us each, and _allocate has 23 (tests: the packed call is exact)
+        self._packed = (np.concatenate([self._az_index, self._fixed_index]).astype(np.int64),
+                        np.concatenate([np.ravel(a) for a in (
+                            self._az_lo, self._az_hi, self._T0_pinv, self._T0t_pinv, self._lo_all, self._hi_all,
+                            self._w_all, self._B, self._w_az, self._f_pos, self._f_neg, self._kappa, self._t,
+                            self._w_fx, self._fx_lo, self._fx_hi,
+                            np.array([self._step, 0.5 / settings.slack_weight, self._cost_bound()]))]).astype(float),
+                        self.r, len(fx))
 
     def _cost_bound(self) -> float:
         """An upper bound on the cost of any allocation within the bounds (every force at its largest
@@ -188,7 +197,7 @@ class Allocator:
         prev = np.asarray(azimuth_prev_rad, dtype=float)
         if tau.shape != (3,) or prev.shape != (self.p,):
             raise ValueError(f"tau_body must be (3,) and azimuth_prev_rad ({self.p},), got {tau.shape} and {prev.shape}")
-        force, azimuth, achieved, ok, iterations = _allocate(tau, prev, *self._kernel_args)
+        force, azimuth, achieved, ok, iterations = _allocate_packed(tau, prev, *self._packed)
         return AllocationResult(force, azimuth, achieved, tau - achieved, "optimal" if ok else "failed",
                                 iterations, (time.perf_counter() - t0) * 1e6)
 
@@ -399,6 +408,47 @@ def _ascend(lam, tau, signs, lo, hi, B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_l
     value = _evaluate(lam, tau, signs, lo, hi, B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, inv_2w,
                       f_az, th, f_fx, grad, hess)
     return value, _small(grad, lam, inv_2w, 1.0e3), False, steps
+
+
+@numba.njit(cache=True)
+def _allocate_packed(tau, prev, idx, flat, r, m):  # pragma: no cover (compiled)
+    """_allocate with its constants unpacked from Allocator._packed (views, same values)."""
+    p = r + m
+    o = 0
+    az_lo = flat[o:o + r]
+    o += r
+    az_hi = flat[o:o + r]
+    o += r
+    T0_pinv = np.ascontiguousarray(flat[o:o + 3 * p]).reshape((p, 3))
+    o += 3 * p
+    T0t_pinv = np.ascontiguousarray(flat[o:o + 3 * p]).reshape((3, p))
+    o += 3 * p
+    lo_all = flat[o:o + p]
+    o += p
+    hi_all = flat[o:o + p]
+    o += p
+    w_all = flat[o:o + p]
+    o += p
+    B = np.ascontiguousarray(flat[o:o + 6 * r]).reshape((r, 3, 2))
+    o += 6 * r
+    w_az = flat[o:o + r]
+    o += r
+    f_pos = flat[o:o + r]
+    o += r
+    f_neg = flat[o:o + r]
+    o += r
+    kappa = flat[o:o + r]
+    o += r
+    t = np.ascontiguousarray(flat[o:o + 3 * m]).reshape((m, 3))
+    o += 3 * m
+    w_fx = flat[o:o + m]
+    o += m
+    fx_lo = flat[o:o + m]
+    o += m
+    fx_hi = flat[o:o + m]
+    o += m
+    return _allocate(tau, prev, idx[:r], idx[r:], az_lo, az_hi, flat[o], T0_pinv, T0t_pinv, lo_all, hi_all, w_all,
+                     B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, flat[o + 1], flat[o + 2])
 
 
 @numba.njit(cache=True)
