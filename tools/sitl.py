@@ -471,6 +471,8 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     dir goes (tools.ardupilot_tune). ``start_mode`` (default AUTO, MANUAL for actuators) and ``on_step(t_s)``,
     called about every 0.1 s of simulated time from the release on: a bench that commands the autopilot itself
     (tools.ardupilot_guided sends GUIDED velocity targets).
+    The run ends SETTLE_AFTER_ARRIVAL_S after every vessel's arrival by truth, once no companion holds its boat
+    in GUIDED (guided output), or at the duration.
     Writes and returns summary.json's object (:func:`tools.summary.summarize`, from sim_bridge's truth)."""
     import shutil as _shutil
     import tempfile
@@ -586,8 +588,9 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
                     modes[v.name].append((t_sim, m))
             if all_in_at is None and len(arr) == len(ctrl):
                 all_in_at = max(arr.values())
-            if all_in_at is not None and t_sim - all_in_at >= SETTLE_AFTER_ARRIVAL_S:
-                break
+            avoiding = companions and output == "guided" and any(modes[v.name][-1][1] == "GUIDED" for v in ctrl)
+            if all_in_at is not None and t_sim - all_in_at >= SETTLE_AFTER_ARRIVAL_S and not avoiding:
+                break   # an arrived boat the companion took over again (goal reopened) is let finish and hand back
             if t_sim >= duration:
                 break
             dead = [p for p in procs if p.poll() is not None]
@@ -763,7 +766,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return 1 if "failure" in summary["sitl"] else 0
             summary = run_ardupilot(args.scenario, args.out, binary=binary, speedup=args.speedup, output=args.output,
                                     config=args.config, duration_s=args.duration, first_instance=args.instance,
-                                    model=args.model, companions=not args.no_companion,
+                                    model=args.model, companions=not args.no_companion, record=not args.no_record,
                                     extra_parms=[resolve(p).resolve() for p in args.parm])
         except KeyboardInterrupt:
             print("interrupted: all processes stopped", file=sys.stderr)

@@ -329,6 +329,10 @@ class Node:
             self.log(text)
             if self.link_ok:
                 self.output.say(severity, text)
+        if self.memory.mode == "arrived" and 0.0 < self.ls.reopen_goal_m < float(np.hypot(*(eta[:2] - goal))):
+            self.memory = PilotMemory()   # drifted off (or loitering back): avoid on the way back, arrive again
+            self.stats.count("goal_reopened")
+            self.log(f"{float(np.hypot(*(eta[:2] - goal))):.1f} m from the goal after arriving: the goal is open again")
         waypoint, shore = self.static.steer(eta[:2], goal, self.params.disc_radius_m, self.params.route_clearance_m,
                                             self.params.waypoint_switch_radius_m, g.sensing_range_m)
         previous = self.memory.mode

@@ -535,3 +535,46 @@ def test_that_a_lost_ship_heard_again_is_said_reacquired_and_the_starvation_over
     assert texts.index("COLAV MMSI 235012348 lost in band: holding") < texts.index("COLAV MMSI 235012348 reacquired")
     assert texts.index("COLAV AIS_VESSEL starved: MMSI 235012348") < texts.index("COLAV AIS_VESSEL back")
     assert not node.stats_dict()["ais"]["starvation"]["active"]
+
+
+def _with_guided_turn(**turn_over):
+    s = load_settings()
+    s = dataclasses.replace(s, link=dataclasses.replace(s.link, guided_always=True),
+                            guided_turn=dataclasses.replace(s.guided_turn, **turn_over))
+    link, clock = MemoryLink(), Clock()
+    node = Node(link, s, load_vessel(s.vessel_model), NodeOptions(disc_radius_m=3.5, hull_radius_m=2.0),
+                clock=clock, log=lambda text: None)
+    return node, link, clock
+
+
+@pytest.mark.parametrize("enabled", [False, True])
+def test_that_with_guided_turn_a_goal_behind_is_asked_90_deg_off_the_bow_at_the_turn_speed(enabled):
+    # heading north, the goal 30 m south: the pilot's velocity is due south, 180 deg off the bow. With [guided_turn]
+    # (no contact: the shorter way; at exactly 180 deg, starboard) the target is 90 deg to starboard = due east at
+    # turn_speed_mps; without it, the pilot's velocity as it is.
+    node, link, clock = _with_guided_turn(enabled=enabled, turn_speed_mps=0.1)
+    ap = AutopilotMessages()
+    boot(node, ap, GUIDED, goal=(-30.0, 0.0))
+    sail(node, ap, clock, 1.0, 2.0)
+    last = link.of("SET_POSITION_TARGET_LOCAL_NED")[-1]
+    if enabled:
+        assert (last.vx, last.vy) == pytest.approx((0.0, 0.1), abs=1e-6)
+        assert node.stats.counters["guided_turn_steps"] == 1
+    else:
+        assert last.vx < -0.1 and last.vy == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("reopen_m", [0.0, 3.0])
+def test_that_a_boat_drifted_off_its_goal_after_arriving_avoids_again_only_with_reopen_goal(reopen_m):
+    node, link, clock = make_node(guided_always=False, reopen_goal_m=reopen_m)
+    ap = AutopilotMessages()
+    boot(node, ap, AUTO, goal=(30.0, 0.0))
+    sail(node, ap, clock, 1.0, 2.0, pos=(29.8, 0.0))             # within the arrival radius
+    assert node.memory.mode == "arrived"
+    sail(node, ap, clock, 2.0, 3.0, pos=(26.5, 0.0))             # loitered / coasted 3.5 m off it
+    assert (node.memory.mode == "arrived") == (reopen_m == 0.0)
+    # a static vessel 16 m from the boat (disc separation 3.0 m on its first report, see the takeover test above)
+    sail(node, ap, clock, 3.0, 4.0, pos=(26.5, 0.0), extra=lambda t: [ap.ais(235012345, 42.5, 0.0)])
+    modes = [m.param2 for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
+    assert modes == ([GUIDED] if reopen_m else [])
+    assert node.stats.counters.get("goal_reopened", 0) == (1 if reopen_m else 0)
