@@ -69,6 +69,7 @@ PATH_PERIOD_S = 1.0          # record_run: one path-so-far strip a second of sim
 PATH_MAX_POINTS = 600        # paths are decimated to at most this many points
 LIVE_BATCH_SIM_S = 10.0      # LiveRecorder: one batch per this much sim time (without a viewer) ...
 LIVE_BATCH_MAX_WAIT_S = 10.0  # ... or per this much wall time, whichever comes first
+CHART_CONTACT_RANGE_M = 100.0  # live: perceived contacts are drawn on the chart within this disc separation
 SEGMENT_MAX_CHUNKS = 10_000  # LiveRecorder: a new file segment after this many chunks (see LiveRecorder)
 SIGMA_SCALE = 2.0            # contact uncertainty drawn as a 2-sigma circle
 CIRCLE_SEGMENTS = 40         # a disc outline is a closed polygon of this many sides
@@ -455,7 +456,11 @@ def _send_vessel_cycles(rec, name: str, cycles: Sequence[tuple], events: _Vessel
                                   *rr.AnyValues.columns(role=list(rl))])
 
     # Contacts as the companion sees them: dashed grey discs (red while overlapping the own disc).
-    obs_rows = [(c[0], c[1], c[3], c[6]) for c in cycles if c[6] is not None]
+    # Only those within CHART_CONTACT_RANGE_M (disc separation): a full table of far ships drawn 10 times
+    # a second was 1.2 GB of recording an hour; their separation series above are kept whole.
+    obs_rows = [(c[0], c[1], c[3], [ob for ob in c[6] if math.hypot(c[1][0] - ob.pos_ned_m[0], c[1][1] - ob.pos_ned_m[1])
+                                    - c[3] - ob.disc_radius_m <= CHART_CONTACT_RANGE_M])
+                for c in cycles if c[6] is not None]
     if obs_rows:
         lengths = [len(o) for *_, o in obs_rows]
         flat = [(ob, eta_c, disc_c) for _, eta_c, disc_c, o in obs_rows for ob in o]

@@ -13,6 +13,12 @@ that continues the current series refutes the candidate: a rebooted autopilot no
 old clock. A rebooted autopilot costs ``CONFIRM_FRAMES`` fixes (0.5 s at 10 Hz) with no step; a
 forged frame, or a burst of them with inconsistent times, changes nothing. Frames not taken are
 counted in :attr:`AutopilotClock.counters`.
+
+The first clock needs corroboration as well: before there is one, every frame joins the start series it
+continues (up to ``START_SERIES`` kept at once), and the first series to reach ``CONFIRM_FRAMES`` frames
+becomes the clock (``start_series_dropped`` counts the others). One forged frame at start-up therefore
+no longer sets the clock; the real autopilot at 10 Hz wins unless a forger sends a consistent series
+of its own faster than that (only signing stops that, as it stops a forger who copies the real time).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from dataclasses import dataclass
 REBOOT_JUMP_S = 1.0      # smaller steps back are reordering and are ignored (time never goes back)
 JUMP_AHEAD_S = 10.0      # a larger step ahead (e.g. after a link outage) needs corroboration too
 CONFIRM_FRAMES = 5       # consecutive frames of a new series that make it the clock
+START_SERIES = 4         # competing series kept before the first clock is confirmed
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,13 +49,33 @@ class AutopilotClock:
         self.t_s: float | None = None             # newest own-ship time seen
         self.last_control_s: float | None = None
         self._candidate: list[float] = []         # times of an unconfirmed new series
-        self.counters = {"candidate_frames": 0, "candidates_refuted": 0, "jumps_ahead": 0}
+        self._start: list[list[float]] = []       # before the first clock: competing series
+        self.counters = {"candidate_frames": 0, "candidates_refuted": 0, "jumps_ahead": 0,
+                         "start_frames": 0, "start_series_dropped": 0}
+
+    def _starting(self, t_boot_s: float) -> ClockStep:
+        """No clock yet: the frame joins the start series it continues; the first with CONFIRM_FRAMES wins."""
+        self.counters["start_frames"] += 1
+        series = next((s for s in self._start if s[-1] - REBOOT_JUMP_S <= t_boot_s <= s[-1] + JUMP_AHEAD_S), None)
+        if series is None:
+            if len(self._start) >= START_SERIES:   # the one heard from least recently makes room
+                self._start.remove(min(self._start, key=lambda s: s[-1]))
+                self.counters["start_series_dropped"] += 1
+            series = [t_boot_s]
+            self._start.append(series)
+        else:
+            series.append(max(series[-1], t_boot_s))
+        if len(series) < CONFIRM_FRAMES:
+            return ClockStep(False)
+        self.counters["start_series_dropped"] += len(self._start) - 1
+        self._start = []
+        self.t_s = series[-1]
+        return ClockStep(True, due=self._due())
 
     def advance(self, t_boot_s: float) -> ClockStep:
         """Take a telemetry time (s)."""
         if self.t_s is None:
-            self.t_s = t_boot_s
-            return ClockStep(True, due=self._due())
+            return self._starting(t_boot_s)
         if self.t_s - REBOOT_JUMP_S <= t_boot_s <= self.t_s + JUMP_AHEAD_S:
             if self._candidate:
                 self._candidate = []

@@ -455,3 +455,18 @@ def test_that_a_live_path_stays_bounded_evenly_spaced_and_ends_at_the_latest_poi
     assert x[0] == 0.0 and x[-1] == 9999.0
     gaps = np.diff(x[:-1])
     assert np.all(gaps == keeper.stride) and keeper.stride >= 8
+
+
+def test_that_far_contacts_are_not_drawn_on_the_live_chart_but_their_separations_are_recorded(tmp_path):
+    rec = recorder.LiveRecorder(tmp_path / "own.rrd", app_id="a", recording_id="r", vessel_name="own", period_s=1e6)
+    near = Obstacle("mmsi:1", np.array([20.0, 0.0]), np.zeros(2), 3.0, 2.0, pos_sigma_m=0.5)
+    far = Obstacle("mmsi:2", np.array([0.0, 3.5 + 3.0 + recorder.CHART_CONTACT_RANGE_M + 1.0]), np.zeros(2), 3.0, 2.0,
+                   pos_sigma_m=0.5)
+    for k in range(3):
+        rec.log_cycle(0.1 * k, np.zeros(3), np.zeros(3), 3.5, 2.0, make_output(0.1 * k), [near, far])
+    rec.close()
+    ents = read(tmp_path / "own.rrd")
+    _, labels = series(ents["/vessels/own/map/contacts"], "Points2D:labels")
+    assert labels == [["mmsi:1"]] * 3
+    _, sep = series(ents["/vessels/own/separations/mmsi_2"])
+    assert [s[0] for s in sep] == pytest.approx([recorder.CHART_CONTACT_RANGE_M + 1.0] * 3)

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import all as mavlink
 from companion import geodesy
 from companion.link.connection import LinkCounters
 from companion.node import Node, NodeOptions, mode_text
+from companion.node.autopilot_clock import CONFIRM_FRAMES
 from companion.settings import load_settings
 from companion.vessel import load_vessel
 import dataclasses
@@ -106,7 +107,12 @@ def boot(node, ap, mode, goal=(30.0, 0.0)):
 
 def sail(node, ap, clock, t0, t1, pos=(0.0, 0.0), vel=(0.0, 0.0), heading_deg=0.0, rate_hz=10.0,
          extra=lambda t: []):
-    """Feed own-ship telemetry at rate_hz of autopilot time, the wall clock keeping pace."""
+    """Feed own-ship telemetry at rate_hz of autopilot time, the wall clock keeping pace. A node without a
+    clock yet is first given CONFIRM_FRAMES - 1 fixes just before t0 (what the autopilot sent before we
+    listened), so that its clock starts at t0 as the fixes' own."""
+    if node.autopilot_clock.t_s is None:
+        for k in range(CONFIRM_FRAMES - 1, 0, -1):
+            node.handle(ap.fix(max(0.0, t0 - 0.01 * k), *pos, vel, heading_deg))
     n = int(round((t1 - t0) * rate_hz))
     for k in range(n):
         t = t0 + k / rate_hz
@@ -592,3 +598,19 @@ def test_that_a_boat_drifted_off_its_goal_after_arriving_avoids_again_only_with_
     modes = [m.param2 for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
     assert modes == ([GUIDED] if reopen_m else [])
     assert node.stats.counters.get("goal_reopened", 0) == (1 if reopen_m else 0)
+
+
+
+def test_that_a_forged_first_fix_sets_neither_the_clock_nor_our_position():
+    node, link, clock = make_node(guided_always=True)
+    ap = AutopilotMessages()
+    boot(node, ap, GUIDED)
+    node.handle(ap.fix(4000.0, 500.0, 500.0))          # before the real autopilot's first: a forged one
+    assert node.t_s is None and node.own.fix is None
+    for k in range(CONFIRM_FRAMES):
+        node.handle(ap.fix(20.0 + 0.1 * k, 1.0, 0.0))
+    assert node.t_s == pytest.approx(20.0 + 0.1 * (CONFIRM_FRAMES - 1))
+    assert node.own.to_ned(node.own.fix.lat_deg, node.own.fix.lon_deg) == pytest.approx((1.0, 0.0), abs=0.01)
+    assert node.stats_dict()["autopilot_clock"]["start_series_dropped"] == 1
+    assert node.stats.counters.get("autopilot_reboots", 0) == 0
+    assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) == 1   # commanding from the fifth real fix on
