@@ -248,7 +248,7 @@ def test_that_telemetry_at_1_hz_keeps_a_command_per_fix_going_and_is_said(tmp_pa
     comp = start_companion(tmp_path, ap.port)
     try:
         ap.boot()
-        ap.sail(12.0, rate_hz=1.0)
+        ap.sail(15.0, rate_hz=1.0)      # the clock is confirmed by the 5th fix (autopilot_clock): 11 commands
         assert wait_for(lambda: (ap.poll() or True) and len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 10, 30.0)
     finally:
         st, text = finish(comp, ap, tmp_path)
