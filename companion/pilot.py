@@ -155,7 +155,8 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     mode = select_mode(g, memory.mode, d, dist_target, ttc, params.band_time_s)
     # The velocity-obstacle method judges risk on the planned motion U: once it has slowed behind a
     # slow vessel, its own velocity shows no risk and it would never take the overtaking role.
-    risk_vel = U if g.method == "velocity_obstacle" and math.hypot(*vel_ned_mps) < math.hypot(*U) else vel_ned_mps
+    risk_vel = U if g.method == "velocity_obstacle" and math.hypot(vel_ned_mps[0], vel_ned_mps[1]) < math.hypot(
+        U[0], U[1]) else vel_ned_mps
     roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, float(eta[2]),
                                  in_range, t_s, own_disc_radius_m=params.disc_radius_m,
                                  act_time_s=params.band_time_s if risk else 0.0,

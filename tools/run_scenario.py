@@ -77,8 +77,8 @@ class RunResult:
         return out
 
 
-def obstacles_for(world: WorldState, own: str) -> list[Obstacle]:
-    """Every other vessel as seen with perfect knowledge (true position and velocity)."""
+def obstacles_for(world: WorldState, own: str | None) -> list[Obstacle]:
+    """Every other vessel as seen with perfect knowledge (true position and velocity); own None: every vessel."""
     return [Obstacle(s.name, s.eta[:2].copy(), s.vel_ned_mps, s.disc_radius_m, s.hull_radius_m)
             for s in world.ships if s.name != own]
 
@@ -115,7 +115,11 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
         res.t_s.append(t)
         if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
             break
-        seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
+        if perception is None:   # every ship as an obstacle once per step, each vessel's list without itself
+            everyone = obstacles_for(world, None)
+            seen = {name: [ob for ob in everyone if ob.ident != name] for name in params}
+        else:
+            seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
         heading_for = goals
         if zones:  # the route's next corner is the pilot's goal; every zone edge near is an obstacle
             heading_for = {}

@@ -190,8 +190,8 @@ def _alteration_rad(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, 
                     side: int, pass_astern: bool) -> float:
     """Smallest alteration from min to max (signed by side: +1 starboard, -1 port) whose
     velocity clears the CPA (and, if pass_astern, leaves own astern of the other at CPA)."""
-    lo, hi, step = (math.radians(a) for a in (settings.min_alteration_deg, settings.max_alteration_deg,
-                                              settings.alteration_step_deg))
+    lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
+    step = math.radians(settings.alteration_step_deg)
     n = int(math.floor((hi - lo) / step + 1e-9))
     angle, decided = _alteration_search(
         float(desired_vel_ned_mps[0]), float(desired_vel_ned_mps[1]), float(own_pos_ned_m[0]), float(own_pos_ned_m[1]),
@@ -387,8 +387,8 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         if not settings.enabled or ob.speed_mps < settings.static_speed_mps:
             continue
         radii = own_disc_radius_m + ob.disc_radius_m
-        r = ob.pos_ned_m - own_pos
-        separation = math.hypot(r[0], r[1]) - radii
+        separation = math.hypot(float(ob.pos_ned_m[0]) - float(own_pos[0]),
+                                float(ob.pos_ned_m[1]) - float(own_pos[1])) - radii
         dcpa, tcpa = cpa(own_pos, own_vel, ob.pos_ned_m, ob.vel_ned_mps)
         prior = memory.contacts.get(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
@@ -457,8 +457,9 @@ _RUNNING_SPEED_MPS = 0.1         # own speed above which matched velocities mean
 def _past(own_pos: np.ndarray, own_vel_ned_mps: np.ndarray, ob: Obstacle) -> bool:
     """True once the CPA with ``ob`` is behind (tcpa <= 0) and the vessels really move relative
     to each other; a stalled pair keeps its bias, which is what breaks a symmetric deadlock."""
-    rel = np.asarray(ob.vel_ned_mps, float) - np.asarray(own_vel_ned_mps, float)
-    if math.hypot(rel[0], rel[1]) < _PAST_RELATIVE_SPEED_MPS:
+    rel_n = float(ob.vel_ned_mps[0]) - float(own_vel_ned_mps[0])
+    rel_e = float(ob.vel_ned_mps[1]) - float(own_vel_ned_mps[1])
+    if math.hypot(rel_n, rel_e) < _PAST_RELATIVE_SPEED_MPS:
         # Matched velocities: stalled nose to nose (keep the bias), or running alongside the
         # other at its own speed, where the turn only keeps own ahead of it (drop the bias and
         # let the QP take the velocity closest to the target's: slower, astern of it).
@@ -484,7 +485,7 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
     steady range keeps own turned away for as long as the range does not open.
     """
     desired = np.asarray(desired_vel_ned_mps, float)
-    if not settings.enabled or math.hypot(*desired) < 1e-9:
+    if not settings.enabled or math.hypot(desired[0], desired[1]) < 1e-9:
         return desired.copy()
     own_pos = np.asarray(own_pos_ned_m, float)
     requests = []

@@ -57,8 +57,10 @@ def time_to_contact_s(own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray, ot
 
     0 if they already are; inf if they never do (opening, parallel, or passing wide).
     """
-    px, py = other_pos_ned_m[0] - own_pos_ned_m[0], other_pos_ned_m[1] - own_pos_ned_m[1]
-    vx, vy = other_vel_ned_mps[0] - own_vel_ned_mps[0], other_vel_ned_mps[1] - own_vel_ned_mps[1]
+    # plain floats (numpy scalars' arithmetic costs 3x; the same IEEE operations)
+    px, py = float(other_pos_ned_m[0]) - float(own_pos_ned_m[0]), float(other_pos_ned_m[1]) - float(own_pos_ned_m[1])
+    vx = float(other_vel_ned_mps[0]) - float(own_vel_ned_mps[0])
+    vy = float(other_vel_ned_mps[1]) - float(own_vel_ned_mps[1])
     c = px * px + py * py - radius_m * radius_m
     if c <= 0.0:
         return 0.0
