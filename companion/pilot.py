@@ -119,6 +119,12 @@ class VelocityPlan:
 
 def stack_obstacles(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pos_ned_m (k, 2), vel_ned_mps (k, 2), disc_radius_m (k,)) of the obstacles, for the array screens."""
+    k = len(obstacles)
+    if k < VECTOR_MIN_CONTACTS:     # a few: row by row into preallocated arrays (half the time of the lists)
+        P, V, R = np.empty((k, 2)), np.empty((k, 2)), np.empty(k)
+        for i, ob in enumerate(obstacles):
+            P[i], V[i], R[i] = ob.pos_ned_m, ob.vel_ned_mps, ob.disc_radius_m
+        return P, V, R
     return (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
             np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
             np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
@@ -141,17 +147,14 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                 in_range.append(ob)
                 if sep < d:
                     nid, d = ob.ident, sep
+        if in_range:   # for the compiled time to contact and cone QP (cheaper than their scalar loops from 2 on)
+            stacked = stack_obstacles(in_range)
     dist_target = math.hypot(goal_ned_m[0] - pos[0], goal_ned_m[1] - pos[1])
     U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
     risk = g.trigger == "risk"
     ttc = math.inf
-    if risk and many and in_range:
+    if risk and in_range:   # min over in_range of time_to_contact_s at both velocities, compiled
         ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
-    elif risk:
-        for ob in in_range:
-            radii = params.disc_radius_m + ob.disc_radius_m
-            ttc = min(ttc, time_to_contact_s(pos, vel_ned_mps, ob.pos_ned_m, ob.vel_ned_mps, radii),
-                      time_to_contact_s(pos, U, ob.pos_ned_m, ob.vel_ned_mps, radii))
     mode = select_mode(g, memory.mode, d, dist_target, ttc, params.band_time_s)
     # The velocity-obstacle method judges risk on the planned motion U: once it has slowed behind a
     # slow vessel, its own velocity shows no risk and it would never take the overtaking role.

@@ -85,5 +85,6 @@ def pd_feedback_linearization(model: VesselModel, eta: np.ndarray, nu: np.ndarra
     if b_ned is not None:
         tau = tau - np.array([*rotate(float(b_ned[0]), float(b_ned[1]), -psi), float(b_ned[2])])
     lim = settings.tau_max
-    return np.array([min(max(tau[0], -lim[0]), lim[0]), min(max(tau[1], -lim[1]), lim[1]),
-                     min(max(tau[2], -lim[2]), lim[2])]), tau
+    t0, t1, t2 = tau.tolist()    # plain floats for the clipping (numpy scalars cost 3x)
+    return np.array([min(max(t0, -lim[0]), lim[0]), min(max(t1, -lim[1]), lim[1]),
+                     min(max(t2, -lim[2]), lim[2])]), tau
