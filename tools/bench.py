@@ -10,7 +10,9 @@ realtime_factor_case2, and, when their tools are present, companion_cycle_us.<co
 and recorder_log_cycle_us.{median,p99}.
 
 ``previous`` holds the same figures for the previous code path (the SQP allocation,
-`companion.control.allocation_sqp`, in the pilot and the world), measured in the same run;
+`companion.control.allocation_sqp`, in the pilot, one RK4 call per vessel in the world, and daqp for the
+avoidance QPs, which runs avoid_cones' Python loop), measured in the same run; ``step_daqp_us`` is the
+new step with daqp instead of the planar QP and its compiled cone loop;
 ``allocation_uncompiled_us`` is the new allocation run by CPython (NUMBA_DISABLE_JIT=1)
 instead of numba: why it is compiled. ``allocation_us.cpu`` is the same calls' thread CPU time (its p99 leaves out preemption by
 other processes). ``ratios`` divides by one daqp avoidance QP at k = 20 (median), the
@@ -159,8 +161,16 @@ def bench_allocation_uncompiled(n: int = 20) -> dict:
     return _stats(json.loads(done.stdout.strip().splitlines()[-1]))
 
 
-def bench_step(n: int, rng) -> dict:
-    settings = load_settings()
+PREVIOUS_QP_BACKEND = "daqp"    # the avoidance QPs' backend before the planar one (issue 14)
+
+
+def with_qp_backend(settings, backend: str):
+    """The settings with another avoidance QP backend."""
+    return replace(settings, guidance=replace(settings.guidance, qp_backend=backend))
+
+
+def bench_step(n: int, rng, settings=None) -> dict:
+    settings = load_settings() if settings is None else settings
     p = PilotParams.build(settings, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
     mem = PilotMemory()
     obs = [Obstacle("a", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 3.5, 2.0),
@@ -174,14 +184,14 @@ def bench_step(n: int, rng) -> dict:
     return _stats(samples)
 
 
-def case2(make=allocation.Allocator) -> tuple[dict, dict]:
+def case2(make=allocation.Allocator, settings=None) -> tuple[dict, dict]:
     """Real-time factor of paper Case 2 ({wall, cpu}: simulated seconds per wall second, and per
     second of this thread's CPU time, which a loaded machine's preemption does not inflate), and one
     allocation call timed on the exact inputs the pilot gave it there (each vessel's tau and
     previous azimuths, replayed in order)."""
     from tools.run_scenario import run
     c0 = time.thread_time()
-    res = run(load_scenario("config/scenarios/paper_case2.toml"), load_settings())
+    res = run(load_scenario("config/scenarios/paper_case2.toml"), load_settings() if settings is None else settings)
     cpu_s = time.thread_time() - c0
     vc = load_vessel("cybership2")
     alloc = make(vc.actuator, vc.allocation)
@@ -205,6 +215,8 @@ def ratios(result: dict) -> dict:
     prev = result["previous"]
     return {
         "unit_qp_daqp_k20_median_us": qp,
+        "planar_qp_k20_median_us": result["qp_us"]["planar"]["20"]["median"],   # the QP the step now uses
+        "step_daqp_median_over_qp": round(result["step_daqp_us"]["median"] / qp, 2),
         "allocation_median_over_qp": round(result["allocation_us"]["median"] / qp, 2),
         "allocation_p99_over_qp": round(result["allocation_us"]["p99"] / qp, 2),
         "allocation_cpu_p99_over_qp": round(result["allocation_us"]["cpu"]["p99"] / qp, 2),
@@ -252,13 +264,15 @@ def main(argv: list[str] | None = None) -> int:
         "centralized_us": bench_centralized(n // 5, rng),
         "allocation_random_walk_us": bench_allocation(n, np.random.default_rng(7)),
         "step_us": bench_step(n, rng),
+        "step_daqp_us": bench_step(n, np.random.default_rng(2024), with_qp_backend(load_settings(), "daqp")),
     }
     result["realtime_factor_case2"], result["allocation_us"] = case2()
     result["allocation_uncompiled_us"] = bench_allocation_uncompiled()
     prev = {"allocation_random_walk_us": bench_allocation(n, np.random.default_rng(7), PreviousAllocator)}
+    previous = with_qp_backend(load_settings(), PREVIOUS_QP_BACKEND)
     with previous_code_path():
-        prev["step_us"] = bench_step(n, np.random.default_rng(2024))
-        prev["realtime_factor_case2"], prev["allocation_us"] = case2(PreviousAllocator)
+        prev["step_us"] = bench_step(n, np.random.default_rng(2024), previous)
+        prev["realtime_factor_case2"], prev["allocation_us"] = case2(PreviousAllocator, previous)
     result["previous"] = prev
     result["ratios"] = ratios(result)
     try:
