@@ -330,10 +330,7 @@ class Node:
             self.log(text)
             if self.link_ok:
                 self.output.say(severity, text)
-        if self.memory.mode == "arrived" and 0.0 < self.ls.reopen_goal_m < float(np.hypot(*(eta[:2] - goal))):
-            self.memory = PilotMemory()   # drifted off (or loitering back): avoid on the way back, arrive again
-            self.stats.count("goal_reopened")
-            self.log(f"{float(np.hypot(*(eta[:2] - goal))):.1f} m from the goal after arriving: the goal is open again")
+        self._reopen_goal(eta, goal, obstacles)
         waypoint, shore = self.static.steer(eta[:2], goal, self.params.disc_radius_m, self.params.route_clearance_m,
                                             self.params.waypoint_switch_radius_m, g.sensing_range_m)
         previous = self.memory.mode
@@ -364,6 +361,20 @@ class Node:
             self.recorder.log_cycle(t_s, eta, nu, self.options.disc_radius_m, self.options.hull_radius_m, out,
                                     obstacles)
         return out
+
+    def _reopen_goal(self, eta: np.ndarray, goal: np.ndarray, obstacles: Sequence) -> None:
+        """[link] reopen_goal_m: arrived, drifted (or loitering back) that far off the goal, and a contact in the
+        emergency band: the pilot's "arrived" is let go, so it avoids (and arrives again)."""
+        if self.memory.mode != "arrived" or not self.ls.reopen_goal_m > 0.0:
+            return
+        off_m = float(np.hypot(*(eta[:2] - goal)))
+        r = self.options.disc_radius_m
+        near_m = min((disc_separation_m(eta[:2], r, ob.pos_ned_m, ob.disc_radius_m) for ob in obstacles),
+                     default=np.inf)
+        if off_m > self.ls.reopen_goal_m and near_m <= self.settings.guidance.sigma_m:
+            self.memory = PilotMemory()
+            self.stats.count("goal_reopened")
+            self.log(f"{off_m:.1f} m off the goal after arriving, a contact at {near_m:.1f} m: the goal is open again")
 
     def _pilot_failed(self, t_s: float) -> None:
         self.stats.count("pilot_error")

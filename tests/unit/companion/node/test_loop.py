@@ -583,12 +583,18 @@ def test_that_a_boat_drifted_off_its_goal_after_arriving_avoids_again_only_with_
     node, link, clock = make_node(guided_always=False, reopen_goal_m=reopen_m)
     ap = AutopilotMessages()
     boot(node, ap, AUTO, goal=(30.0, 0.0))
-    sail(node, ap, clock, 1.0, 2.0, pos=(29.8, 0.0))             # within the arrival radius
+    hb = [ap.heartbeat(AUTO)]
+    sail(node, ap, clock, 1.0, 2.0, pos=(29.8, 0.0), extra=lambda t: hb)             # within the arrival radius
     assert node.memory.mode == "arrived"
-    sail(node, ap, clock, 2.0, 3.0, pos=(26.5, 0.0))             # loitered / coasted 3.5 m off it
+    sail(node, ap, clock, 2.0, 3.0, pos=(26.5, 0.0), extra=lambda t: hb)             # loitered / coasted 3.5 m off it, nobody near
+    assert node.memory.mode == "arrived"
+    # a static vessel 16 m off: disc separation 3.0 m on its first report (see the takeover test above), in the
+    # COLREGs band, not the emergency band (sigma 1.5 m): a parked boat does not start a dance with its neighbours
+    sail(node, ap, clock, 3.0, 4.0, pos=(26.5, 0.0), extra=lambda t: [*hb, ap.ais(235012345, 42.5, 0.0)])
+    assert node.memory.mode == "arrived"
+    # 14 m off: 14 - 3.5 - 9.5 = 1.0 m <= sigma: the goal is open again (with reopen_goal_m) and the node takes over
+    sail(node, ap, clock, 4.0, 5.0, pos=(26.5, 0.0), extra=lambda t: [*hb, ap.ais(235012346, 26.5, 14.0)])
     assert (node.memory.mode == "arrived") == (reopen_m == 0.0)
-    # a static vessel 16 m from the boat (disc separation 3.0 m on its first report, see the takeover test above)
-    sail(node, ap, clock, 3.0, 4.0, pos=(26.5, 0.0), extra=lambda t: [ap.ais(235012345, 42.5, 0.0)])
     modes = [m.param2 for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
     assert modes == ([GUIDED] if reopen_m else [])
     assert node.stats.counters.get("goal_reopened", 0) == (1 if reopen_m else 0)
