@@ -26,8 +26,11 @@ class LinkSettings:
                                      doc="no GLOBAL_POSITION_INT for this long (wall clock): position lost, stop commanding")
     reopen_goal_m: float = spec(0.0, unit="m", lo=0.0, hi=1000.0,
                                 doc="arrived, then this far from the goal (an autopilot that loiters back to it at "
-                                    "speed, blind to traffic: ArduRover's boat) with a contact in the emergency "
-                                    "band: the goal is open again and the companion avoids; 0: arrived is final")
+                                    "speed, blind to traffic: ArduRover's boat) with a contact within "
+                                    "reopen_separation_m: the goal is open again and the companion avoids; 0: arrived "
+                                    "is final")
+    reopen_separation_m: float = spec(1.5, unit="m", lo=0.0, hi=1000.0,
+                                      doc="with reopen_goal_m: a contact's disc separation this small reopens the goal")
     command_retry_s: float = spec(1.0, unit="s", lo=0.1, hi=30.0,
                                   doc="mode, arm and mission requests are repeated this often until they take")
     signing_key_file: str | None = spec(None, doc="MAVLink 2 signing key file (chmod 600): sign all sent, refuse "

@@ -363,15 +363,15 @@ class Node:
         return out
 
     def _reopen_goal(self, eta: np.ndarray, goal: np.ndarray, obstacles: Sequence) -> None:
-        """[link] reopen_goal_m: arrived, drifted (or loitering back) that far off the goal, and a contact in the
-        emergency band: the pilot's "arrived" is let go, so it avoids (and arrives again)."""
+        """[link] reopen_goal_m: arrived, drifted (or loitering back) that far off the goal, and a contact's disc
+        separation within reopen_separation_m: the pilot's "arrived" is let go, so it avoids (and arrives again)."""
         if self.memory.mode != "arrived" or not self.ls.reopen_goal_m > 0.0:
             return
         off_m = float(np.hypot(*(eta[:2] - goal)))
         r = self.options.disc_radius_m
         near_m = min((disc_separation_m(eta[:2], r, ob.pos_ned_m, ob.disc_radius_m) for ob in obstacles),
                      default=np.inf)
-        if off_m > self.ls.reopen_goal_m and near_m <= self.settings.guidance.sigma_m:
+        if off_m > self.ls.reopen_goal_m and near_m <= self.ls.reopen_separation_m:
             self.memory = PilotMemory()
             self.stats.count("goal_reopened")
             self.log(f"{off_m:.1f} m off the goal after arriving, a contact at {near_m:.1f} m: the goal is open again")

@@ -589,10 +589,10 @@ def test_that_a_boat_drifted_off_its_goal_after_arriving_avoids_again_only_with_
     sail(node, ap, clock, 2.0, 3.0, pos=(26.5, 0.0), extra=lambda t: hb)             # loitered / coasted 3.5 m off it, nobody near
     assert node.memory.mode == "arrived"
     # a static vessel 16 m off: disc separation 3.0 m on its first report (see the takeover test above), in the
-    # COLREGs band, not the emergency band (sigma 1.5 m): a parked boat does not start a dance with its neighbours
+    # above reopen_separation_m (default 1.5 m): a parked boat does not start a dance with its neighbours
     sail(node, ap, clock, 3.0, 4.0, pos=(26.5, 0.0), extra=lambda t: [*hb, ap.ais(235012345, 42.5, 0.0)])
     assert node.memory.mode == "arrived"
-    # 14 m off: 14 - 3.5 - 9.5 = 1.0 m <= sigma: the goal is open again (with reopen_goal_m) and the node takes over
+    # 14 m off: 14 - 3.5 - 9.5 = 1.0 m <= 1.5 m: the goal is open again (with reopen_goal_m) and the node takes over
     sail(node, ap, clock, 4.0, 5.0, pos=(26.5, 0.0), extra=lambda t: [*hb, ap.ais(235012346, 26.5, 14.0)])
     assert (node.memory.mode == "arrived") == (reopen_m == 0.0)
     modes = [m.param2 for m in link.of("COMMAND_LONG") if m.command == mavlink.MAV_CMD_DO_SET_MODE]
