@@ -108,6 +108,7 @@ def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
     velocity-following error, d_CR 6 m) on rudder_throttle.parm: 9 consecutive passes at 10x, min separation
     2.10-2.28 m, arrivals craft1 127-143 s, craft2 198-240 s, 83-241 s wall on the shared machine (45-90 s CPU
     for all processes). Before, with the defaults: -2.14 m, -1.25 m, or a boat orbiting its goal in GUIDED.
+    With [guided_turn] and reopen_goal_m (as shipped), 2 runs: 2.21, 2.30 m, arrivals 165.6-180.1 s, 4 / 4.
     README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
@@ -125,10 +126,13 @@ def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
 
 @pytest.mark.slow
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
-    """Measured on the current parm, 3 runs: PASS (min separation 0.55 m, all four arrived 80.7-224.3 s,
-    takeovers = hand-backs 9, 281 s wall at 10x, 139 s CPU), then FAIL twice (-2.01 m, -1.43 m: a boat asked for
-    a velocity behind its beam turned at speed into the other; ArduRover does not brake, ATC_BRAKE 0). With the
-    day's earlier parm: PASS 2.42 m, 12 / 12, 410 s. Not repeatable: README "With real ArduRover SITL"."""
+    """Slow (100-260 s wall at 10x). With config/ardupilot/companion.toml's [guided_turn] (a target far off the
+    bow asked in steps, the side by the predicted arc) and [link] reopen_goal_m (an arrived boat loitering off its
+    goal avoids again), 3 consecutive runs: least separation 2.47, 2.52, 2.40 m, but the third failed here: craft3
+    passed 1.04 m from its goal (radius 1.0) and circled it between its parked neighbours (12 takeovers, 11
+    hand-backs). 9 runs with both fixes: no overlap (0.40-2.52 m). Before them: 1 of 3 passed (-2.01, -1.43 m: a
+    boat asked for a velocity behind its beam turned at speed into the other), then -3.90 m (an arrived boat's
+    loiter). README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
 
