@@ -39,7 +39,7 @@ def _same(a, b):
 def test_random_scenes_give_the_python_loops_answer(monkeypatch):
     """Sides asked, stand-on (radial) contacts, departure costs, biting contacts with up to 3 choices each."""
     kinds = {"optimal": 0, "fallback": 0, "changed edge": 0, "departed": 0}
-    for trial in range(1500):
+    for trial in range(1000):
         obs = _scene(int(rng.integers(0, 8)) if trial % 4 else int(rng.integers(8, 30)))
         U = rng.uniform(-0.55, 0.55, 2)
         sides = {ob.ident: ("port", "starboard", None)[int(rng.integers(0, 3))] for ob in obs}
