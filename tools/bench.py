@@ -84,6 +84,8 @@ def bench_qp(n: int, rng) -> dict:
 def bench_centralized(n: int, rng) -> dict:
     out = {}
     for backend in BACKENDS:
+        if backend == "planar":
+            continue    # 2N variables: solve_qp hands them to daqp
         out[backend] = {}
         for N in (4, 20):
             samples = []
