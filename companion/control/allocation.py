@@ -413,6 +413,15 @@ def _ascend(lam, tau, signs, lo, hi, B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_l
 @numba.njit(cache=True)
 def _allocate_packed(tau, prev, idx, flat, r, m):  # pragma: no cover (compiled)
     """_allocate with its constants unpacked from Allocator._packed (views, same values)."""
+    (az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all, B, w_az, f_pos, f_neg,
+     kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound) = _unpack(idx, flat, r, m)
+    return _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all,
+                     B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound)
+
+
+@numba.njit(cache=True)
+def _unpack(idx, flat, r, m):  # pragma: no cover (compiled)
+    """Allocator._packed back into _allocate's 21 constants (Allocator._kernel_args' order), as views."""
     p = r + m
     o = 0
     az_lo = flat[o:o + r]
@@ -447,8 +456,8 @@ def _allocate_packed(tau, prev, idx, flat, r, m):  # pragma: no cover (compiled)
     o += m
     fx_hi = flat[o:o + m]
     o += m
-    return _allocate(tau, prev, idx[:r], idx[r:], az_lo, az_hi, flat[o], T0_pinv, T0t_pinv, lo_all, hi_all, w_all,
-                     B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, flat[o + 1], flat[o + 2])
+    return (idx[:r], idx[r:], az_lo, az_hi, flat[o], T0_pinv, T0t_pinv, lo_all, hi_all, w_all,
+            B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, flat[o + 1], flat[o + 2])
 
 
 @numba.njit(cache=True)

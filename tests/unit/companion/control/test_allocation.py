@@ -284,9 +284,10 @@ def test_an_azimuth_outside_its_range_is_walked_back_one_step_a_call():
 
 
 @pytest.mark.parametrize("hull", ["cybership2", "other"])
-def test_the_packed_kernel_call_is_the_unpacked_one_bit_for_bit(hull):
-    """Allocator packs the kernel's constants into two arrays (fewer arguments to type-check): same answers."""
-    from companion.control.allocation import _allocate
+def test_the_packed_constants_unpack_to_the_kernels_own(hull):
+    """Allocator packs the kernel's 21 constants into two arrays (fewer arguments to type-check per call);
+    the compiled unpacking gives back every one of them, same shape, same values, bit for bit."""
+    from companion.control.allocation import _unpack
     if hull == "cybership2":
         alloc = Allocator(ACTS, SETTINGS)
     else:   # azimuths not first, a tunnel and fixed thrusters: the unpacking's offsets and index split
@@ -295,11 +296,8 @@ def test_the_packed_kernel_call_is_the_unpacked_one_bit_for_bit(hull):
                          azimuth_range_deg=(-60.0, 60.0), force_weight=2.0),
                 Actuator(name="port", kind="fixed", position_m=(-0.7, -0.3), force_range_n=(0.0, 4.0)))
         alloc = Allocator(acts, AllocationSettings(max_azimuth_step_deg=20.0, slack_weight=50.0))
-    rng = np.random.default_rng(8)
-    prev = np.zeros(alloc.p)
-    for tau in rng.uniform(-3.0, 3.0, (300, 3)):
-        res = alloc.allocate(tau, prev)
-        force, azimuth, achieved, ok, steps = _allocate(tau, prev, *alloc._kernel_args)
-        assert np.array_equal(res.force_n, force) and np.array_equal(res.azimuth_rad, azimuth)
-        assert np.array_equal(res.tau_achieved, achieved) and res.iterations == steps and (res.status == "optimal") == ok
-        prev = res.azimuth_rad
+    unpacked = _unpack(*alloc._packed)
+    assert len(unpacked) == len(alloc._kernel_args) == 21
+    for got, want in zip(unpacked, alloc._kernel_args):
+        assert np.shape(got) == np.shape(want) and np.array_equal(got, want)
+        assert np.asarray(got).dtype == np.asarray(want).dtype
