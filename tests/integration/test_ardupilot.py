@@ -128,11 +128,11 @@ def test_that_case_1_passes_on_ardurover_in_actuators_mode(tmp_path):
 def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
     """Slow (100-260 s wall at 10x). With config/ardupilot/companion.toml's [guided_turn] (a target far off the
     bow asked in steps, the side by the predicted arc) and [link] reopen_goal_m (an arrived boat loitering off its
-    goal avoids again), 3 consecutive runs: least separation 2.47, 2.52, 2.40 m, but the third failed here: craft3
-    passed 1.04 m from its goal (radius 1.0) and circled it between its parked neighbours (12 takeovers, 11
-    hand-backs). 9 runs with both fixes: no overlap (0.40-2.52 m). Before them: 1 of 3 passed (-2.01, -1.43 m: a
-    boat asked for a velocity behind its beam turned at speed into the other), then -3.90 m (an arrived boat's
-    loiter). README "With real ArduRover SITL"."""
+    goal avoids again), 6 consecutive runs: least separation 2.47, 2.52, 2.40, 2.56, 0.86, 0.01 m; 5 passed, the
+    third failed here: craft3 passed 1.04 m from its goal (radius 1.0) and circled it between its parked
+    neighbours (12 takeovers, 11 hand-backs). 12 runs with both fixes: no overlap (0.01-2.56 m). Before them:
+    1 of 3 passed (-2.01, -1.43 m: a boat asked for a velocity behind its beam turned at speed into the other),
+    then -3.90 m (an arrived boat's loiter). README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
 
