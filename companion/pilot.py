@@ -9,7 +9,7 @@ MAVLink node (companion/node/). Nothing here knows where its inputs came from.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
 import numba
@@ -18,11 +18,13 @@ import numpy as np
 from companion.control.allocation import AllocationResult, Allocator
 from companion.control.feedback_linearization import pd_feedback_linearization, via_point
 from companion.guidance import colregs
+from companion.guidance import escape as escape_lookahead
 from companion.guidance.avoidance import RULE_DEPARTURE_COST, AvoidanceResult, Side, avoid, avoid_cones
 from companion.guidance.risk import HullEnvelope, hull_envelope, time_to_contact_s
 from companion.geometry import body_to_ned
 from companion.guidance.supervisor import Mode, desired_velocity, select_mode
 from companion.obstacle import Obstacle, disc_separation_m
+from companion.zones import is_zone_ident
 from companion.settings import CompanionSettings
 from companion.vessel import VesselConfig, VesselModel
 
@@ -74,6 +76,7 @@ class PilotMemory:
     colregs: colregs.ColregsMemory = field(default_factory=colregs.ColregsMemory)
     sides: Mapping[str, Side] = field(default_factory=dict)      # cone side latched per contact
     announced: frozenset[str] = frozenset()                      # contacts already reported unavoidable
+    escape_vel: np.ndarray | None = None                         # look-ahead escape held (2,), None: not escaping
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -257,10 +260,14 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
 
     near = plan.nearest_separation_m <= g.d_cr_m + g.hysteresis_m or plan.mode in ("colregs", "emergency")
     avoidance, rules, unavoidable, sides = None, {}, (), memory.sides
+    escape_vel = None
     if chosen_vel_override is not None:
         V = np.asarray(chosen_vel_override, dtype=float)
     elif near and g.method == "velocity_obstacle":
         avoidance, rules, unavoidable, sides = _avoid_cones(params, memory, plan, eta[:2], float(eta[2]))
+        if plan.mode in ("colregs", "emergency"):
+            avoidance, rules, unavoidable, escape_vel = _escape_faster(params, memory, plan, eta, vel, avoidance,
+                                                                       rules, unavoidable)
         V = avoidance.vel_ned_mps
     elif near:
         avoidance = avoid(plan.desired_vel_ned_mps, eta[:2], params.disc_radius_m, plan.obstacles, h_s=g.h_s,
@@ -287,7 +294,65 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
-    return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced)
+    return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced, escape_vel)
+
+
+# The look-ahead escape (companion/guidance/escape.py): the hull as the pilot drives it, a nominal
+# envelope between the escapability oracle's inner (certain) and outer ones.
+ESCAPE_HORIZON_BANDS = 2.0      # look-ahead horizon, in band times (50 s for Cybership II)
+ESCAPE_CLEARANCE_M = 3.0        # disc separation the escape keeps over that horizon (AIS noise grows the disc 2-3 m)
+ESCAPE_TRIGGER_M = 1.0          # the look-ahead answers when the cone's answer keeps less from a faster contact
+ESCAPE_RELEASE_M = 1.0          # ... and hands back once the cone's answer keeps this much more than the clearance
+ESCAPE_HOLD_COST = 0.01         # (m/s)^2 of credit for the escape held: no toggling between near-equal ones
+_ESCAPE_RULE = "17(b)/2(b): faster than our top speed, out of its path (look-ahead)"
+
+
+def escape_envelope(params: PilotParams) -> escape_lookahead.Envelope:
+    env = params.envelope
+    return escape_lookahead.Envelope(turn_rate_radps=0.3, accel_mps2=0.75 * env.surge_accel_mps2,
+                                     top_speed_mps=params.settings.guidance.max_speed_mps, lag_s=1.5)
+
+
+def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,
+                   cone: AvoidanceResult, rules: dict, unavoidable: tuple):
+    """Rule 17(b) against a contact faster than our top speed: if the cone's answer (clear for the band
+    time) is infeasible, or is caught by a faster contact within the look-ahead horizon, or an escape is
+    held, the look-ahead's velocity answers. (avoidance, rules, unavoidable, escape held)."""
+    g = params.settings.guidance
+    fast = [ob for ob in plan.obstacles if not is_zone_ident(ob.ident) and ob.speed_mps > g.max_speed_mps]
+    if not fast:
+        return cone, rules, unavoidable, None
+    env = escape_envelope(params)
+    horizon = ESCAPE_HORIZON_BANDS * params.band_time_s
+    heading = float(eta[2])
+    t = np.arange(0.0, horizon + 1e-9, escape_lookahead.STEP_S)
+
+    def clear_of(V, obs):
+        s = min(float(math.hypot(V[0], V[1])), env.top_speed_mps)
+        c = math.atan2(V[1], V[0]) if s > 1e-9 else heading
+        change = (c - heading + math.pi) % (2.0 * math.pi) - math.pi
+        tr = escape_lookahead.unicycle_tracks(eta[:2], heading, float(math.hypot(vel[0], vel[1])),
+                                              np.array([change]), np.array([s]), np.zeros(1), env, t)
+        return float(escape_lookahead.track_clearance_m(tr, t, params.disc_radius_m, obs)[0])
+
+    held = memory.escape_vel is not None
+    if not cone.fallback:
+        c_fast = clear_of(cone.vel_ned_mps, fast)
+        if c_fast >= (ESCAPE_CLEARANCE_M + ESCAPE_RELEASE_M if held else ESCAPE_TRIGGER_M):
+            return cone, rules, unavoidable, None
+    choice = escape_lookahead.escape_velocity(plan.desired_vel_ned_mps, eta[:2], heading, vel, params.disc_radius_m,
+                                              plan.obstacles, env=env, horizon_s=horizon,
+                                              clearance_m=ESCAPE_CLEARANCE_M, previous=memory.escape_vel,
+                                              hold_cost=ESCAPE_HOLD_COST)
+    rules = dict(rules)
+    for ob in fast:
+        rules[ob.ident] = _ESCAPE_RULE
+    unav = () if choice.safe else tuple(ob.ident for ob in plan.obstacles
+                                        if not is_zone_ident(ob.ident) and clear_of(choice.vel_ned_mps, [ob]) < 0.0)
+    result = replace(cone, vel_ned_mps=choice.vel_ned_mps,
+                     status=f"escape({'clear' if choice.safe else 'max_cpa'},{cone.status})",
+                     fallback=choice.clearance_m < 0.0, violation_m=max(0.0, -choice.clearance_m))
+    return result, rules, unav, choice.vel_ned_mps
 
 
 def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,

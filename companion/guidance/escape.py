@@ -1,0 +1,136 @@
+"""Look-ahead escape from traffic faster than our top speed (issue 10; Rules 17(b) and 2(b)).
+
+The truncated collision cone (companion.guidance.avoidance.avoid_cones) keeps a velocity clear
+for the band time only (25 s for Cybership II). Against a contact faster than our top speed that
+admits running ahead on its track: clear for 25 s, caught afterwards, when no velocity is left.
+The look-ahead scores a finite set of candidate manoeuvres over a longer horizon, as the
+scenario-based MPC of Johansen, Perez and Cristofaro (2016, IEEE T-ITS 17(12)) does, against the
+constant-velocity prediction of every contact:
+
+    candidate c: turn at ``turn_rate_radps`` (after ``lag_s``) from our heading onto course psi_c,
+                 change speed at ``accel_mps2`` to s_c, then hold it (a unicycle, as the
+                 escapability oracle tools/escapability.py models the hull)
+    clearance_c = min over t in [0, horizon] and contacts j of the disc separation (eq. 8)
+                  (a zone edge: the half-plane it stands for)
+
+The answer is the candidate velocity s_c (cos psi_c, sin psi_c) of least |V_c - U'|^2 among those
+whose clearance is at least ``clearance_m`` (the previous answer gets ``hold_cost`` of credit:
+no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
+over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks).
+Pure numpy; the pilot (companion/pilot.py) decides when to ask.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from companion.obstacle import Obstacle
+from companion.zones import is_zone_ident
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """A unicycle envelope: turn rate (rad/s), acceleration (m/s^2, speeding up and slowing down), top
+    speed (m/s), and a lag (s) before any manoeuvre takes effect (the controller's response)."""
+
+    turn_rate_radps: float
+    accel_mps2: float
+    top_speed_mps: float
+    lag_s: float = 0.0
+
+
+def unicycle_tracks(pos_ned_m: np.ndarray, heading_rad: float, speed_mps: float, course_change_rad: np.ndarray,
+                    target_speed_mps: np.ndarray, delay_s: np.ndarray, env: Envelope,
+                    t_s: np.ndarray) -> np.ndarray:
+    """Own positions (M, K, 2) at times t_s (K,) (t_s[0] = 0, uniform steps) of M manoeuvres, each
+    (course_change_rad (M,), target_speed_mps (M,), delay_s (M,)): hold for delay + lag, then turn by
+    the course change (the short way, its sign) at the envelope's rate and change speed at its rate."""
+    dt = float(t_s[1] - t_s[0]) if len(t_s) > 1 else 0.0
+    P = np.asarray(course_change_rad, float).reshape(-1, 1)
+    S = np.asarray(target_speed_mps, float).reshape(-1, 1)
+    D = np.asarray(delay_s, float).reshape(-1, 1)
+    tm = np.clip(t_s[None, :] - D - env.lag_s, 0.0, None)       # manoeuvre time (0 while delayed)
+    psi = heading_rad + np.sign(P) * np.minimum(env.turn_rate_radps * tm, np.abs(P))
+    u = speed_mps + np.sign(S - speed_mps) * np.minimum(env.accel_mps2 * tm, np.abs(S - speed_mps))
+    vel = np.stack([u * np.cos(psi), u * np.sin(psi)], axis=-1)     # (M, K, 2)
+    pos = np.empty_like(vel)
+    pos[:, 0] = pos_ned_m
+    pos[:, 1:] = pos_ned_m + np.cumsum(0.5 * (vel[:, 1:] + vel[:, :-1]) * dt, axis=1)
+    return pos
+
+
+def track_clearance_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: float,
+                obstacles: Sequence[Obstacle]) -> np.ndarray:
+    """Least disc separation (M,) of each own track (M, K, 2) over the times t_s (K,) and the obstacles
+    (constant velocity from t = 0); a zone edge (companion.zones) counts as its half-plane."""
+    worst = np.full(tracks.shape[0], np.inf)
+    for ob in obstacles:
+        radii = own_disc_radius_m + ob.disc_radius_m
+        if is_zone_ident(ob.ident):
+            d0 = tracks[0, 0] - ob.pos_ned_m
+            dist = math.hypot(d0[0], d0[1])
+            n = d0 / dist if dist > 1e-9 else np.array([1.0, 0.0])
+            sep = (tracks - ob.pos_ned_m) @ n - radii                      # (M, K)
+        else:
+            traj = ob.pos_ned_m + ob.vel_ned_mps * t_s[:, None]            # (K, 2)
+            rel = tracks - traj[None]
+            sep = np.hypot(rel[..., 0], rel[..., 1]) - radii
+        worst = np.minimum(worst, sep.min(axis=1))
+    return worst
+
+
+COURSE_STEP_DEG = 7.5
+SPEED_FRACTIONS = (0.33, 0.66, 1.0)   # of the top speed; and a stop
+STEP_S = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class EscapeChoice:
+    """The look-ahead's velocity (2,) NED m/s and its clearance (m) over the horizon."""
+
+    vel_ned_mps: np.ndarray
+    clearance_m: float
+    safe: bool          # clearance >= the clearance asked for
+
+
+def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, heading_rad: float,
+                    own_vel_ned_mps: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle], *,
+                    env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
+                    hold_cost: float = 0.01) -> EscapeChoice:
+    """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
+    velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit)."""
+    U = np.asarray(desired_vel_ned_mps, float)
+    speed = float(math.hypot(own_vel_ned_mps[0], own_vel_ned_mps[1]))
+    courses = np.radians(np.arange(0.0, 360.0, COURSE_STEP_DEG))
+    fr = np.array(SPEED_FRACTIONS) * env.top_speed_mps
+    C, S = np.meshgrid(courses, fr, indexing="ij")
+    C, S = list(C.ravel()), list(S.ravel())
+    C.append(heading_rad)
+    S.append(0.0)
+    extra = [U] + ([np.asarray(previous, float)] if previous is not None else [])
+    for v in extra:                        # U' and the last answer as they are (capped at the top speed)
+        s = min(float(math.hypot(v[0], v[1])), env.top_speed_mps)
+        C.append(math.atan2(v[1], v[0]) if s > 1e-9 else heading_rad)
+        S.append(s)
+    C, S = np.array(C), np.array(S)
+    change = (C - heading_rad + math.pi) % (2.0 * math.pi) - math.pi
+    t = np.arange(0.0, horizon_s + 1e-9, STEP_S)
+    tracks = unicycle_tracks(np.asarray(own_pos_ned_m, float), heading_rad, speed, change, S, np.zeros(len(C)),
+                             env, t)
+    clear = track_clearance_m(tracks, t, own_disc_radius_m, obstacles)
+    V = np.stack([S * np.cos(C), S * np.sin(C)], axis=-1)
+    cost = np.sum((V - U) ** 2, axis=1)
+    if previous is not None:
+        cost[-1] -= hold_cost
+    safe = clear >= clearance_m
+    if safe.any():
+        i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
+    else:                                  # largest clearance (1 cm ties), then the cheapest
+        key = np.round(clear, 2)
+        best = np.flatnonzero(key == key.max())
+        i = int(best[np.argmin(cost[best])])
+    return EscapeChoice(V[i], float(clear[i]), bool(safe[i]))
