@@ -304,7 +304,7 @@ ESCAPE_CLEARANCE_M = 3.0        # disc separation the escape keeps over that hor
 ESCAPE_TRIGGER_M = 1.0          # the look-ahead answers when the cone's answer keeps less from a faster contact
 ESCAPE_RELEASE_M = 1.0          # ... and hands back once the cone's answer keeps this much more than the clearance
 ESCAPE_HOLD_COST = 0.01         # (m/s)^2 of credit for the escape held: no toggling between near-equal ones
-_ESCAPE_RULE = "17(b)/2(b): faster than our top speed, out of its path (look-ahead)"
+_ESCAPE_RULE = "17(b)/2(b): look-ahead escape from a vessel faster than our top speed"
 
 
 def escape_envelope(params: PilotParams) -> escape_lookahead.Envelope:
@@ -346,9 +346,11 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
                                               hold_cost=ESCAPE_HOLD_COST)
     rules = dict(rules)
     for ob in fast:
-        rules[ob.ident] = _ESCAPE_RULE
+        rules[ob.ident] = f"{_ESCAPE_RULE} ({rules.get(ob.ident, _NO_ROLE_RULE)})"
     unav = () if choice.safe else tuple(ob.ident for ob in plan.obstacles
                                         if not is_zone_ident(ob.ident) and clear_of(choice.vel_ned_mps, [ob]) < 0.0)
+    for ident in unav:
+        rules[ident] = "2(b): no safe velocity, largest CPA over the look-ahead"
     result = replace(cone, vel_ned_mps=choice.vel_ned_mps,
                      status=f"escape({'clear' if choice.safe else 'max_cpa'},{cone.status})",
                      fallback=choice.clearance_m < 0.0, violation_m=max(0.0, -choice.clearance_m))

@@ -141,21 +141,38 @@ def test_that_every_escapable_fast_encounter_is_kept_clear_and_the_rest_is_said(
 
 
 # -- escapable overlaps found by the random campaigns (issue 10), regenerated from (family, seed, index) --
-# Each overlapped with the velocity-obstacle default before the fix named (min disc separation, m):
-CAMPAIGN_REGRESSIONS = [
+# Each overlapped with the velocity-obstacle default before the fix named (min disc separation, m; n: AIS noise).
+# Fixed by the planned-motion 'past' (colregs.manoeuvre on the planned motion):
+PAST_REGRESSIONS = [
     ("fast", 3, 851, False),   # -0.055: two cooperating vessels side by side, bias toggled each step ('past'
                                # judged on the measured velocities; now on the planned motion)
     ("fast", 3, 1958, False),  # -0.051: the same, found later by the 10^4 campaign (fixed by the same change)
-    pytest.param("fast", 30, 84, False, marks=pytest.mark.xfail(strict=True, reason=(
-        "the planned-motion 'past' keeps two cooperating vessels near each other's targets biased: neither "
-        "arrives (min sep +0.29 m; passes without that change). Known cost, not yet fixed."))),
-    pytest.param("fast", 3, 215, False, marks=pytest.mark.xfail(strict=True, reason=(
-        "-0.384: runs ahead of three targets faster than our top speed inside the truncated cone; open"))),
 ]
-@pytest.mark.slow
-@pytest.mark.parametrize("family,seed,index,noise", CAMPAIGN_REGRESSIONS,
-                         ids=["fast-3-00851", "fast-3-01958", "fast-30-00084", "fast-3-00215"])
-def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
+# Fixed by the look-ahead escape (companion/guidance/escape.py, pilot._escape_faster): each ran ahead of 2-3
+# targets faster than our top speed inside the cone truncated at the band time, and was caught after it.
+ESCAPE_REGRESSIONS = [
+    ("fast", 3, 215, False), ("fast", 3, 942, False), ("fast", 3, 1663, False), ("fast", 3, 1968, False),
+    ("fast", 3, 2682, False), ("fast", 3, 3242, False),          # -0.38, -0.63, -0.33, -1.57, -1.95, -1.32
+    ("fast", 3, 2531, False),    # -0.033 (two cooperating vessels and faster traffic)
+    ("fast", 30, 84, False),     # +0.29 but no arrival (two cooperating vessels kept biased; arrives now)
+    ("fast", 31, 140, True), ("fast", 31, 168, True), ("fast", 21, 91, True), ("fast", 21, 27, True),
+                                 # noise: -0.64, -0.81, -1.41, -0.33
+    # kept clear before and after (a whole-cone change broke them): cooperating ts1 against a faster target
+    ("fast", 20, 59, False), ("fast", 20, 78, False),
+]
+# In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement.
+DEFAULT_REGRESSIONS = [
+    ("fast", 3, 2075, False),    # -3.761: the hulls touched (3 targets faster than our top speed)
+    ("fast", 30, 60, False),     # -0.914
+]
+
+
+def _regression_id(case):
+    family, seed, index, noise = case
+    return f"{family}-{seed}-{index:05d}" + ("-noise" if noise else "")
+
+
+def _run_campaign_case(family, seed, index, noise):
     import zlib
     from tools import campaign_random
     stem = campaign_random.scenario_name(family, seed, index)
@@ -166,3 +183,16 @@ def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, inde
     assert row["escapability"] == "escapable"
     assert row["min_separation_m"] >= 0.0 and row["collisions"] == 0, row["min_separation_m"]
     assert row["arrived"] == row["controlled"]
+
+
+@pytest.mark.parametrize("family,seed,index,noise", DEFAULT_REGRESSIONS,
+                         ids=[_regression_id(c) for c in DEFAULT_REGRESSIONS])
+def test_that_faster_traffic_from_the_campaigns_is_escaped_sideways(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family,seed,index,noise", PAST_REGRESSIONS + ESCAPE_REGRESSIONS,
+                         ids=[_regression_id(c) for c in PAST_REGRESSIONS + ESCAPE_REGRESSIONS])
+def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise)

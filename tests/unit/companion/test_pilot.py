@@ -104,10 +104,14 @@ def test_that_overtaken_by_a_faster_vessel_we_get_out_of_its_path_and_say_which_
     outs = run_steps(NEW_PARAMS, fast, 3)
     out = outs[-1]
     assert out.roles["mmsi:1"] == "stand_on_acting"
-    assert out.rules["mmsi:1"].startswith("17(a)(ii): overtaken by a vessel faster than our top speed")
+    # the cone's answer would be caught within the look-ahead horizon: the look-ahead escape answers
+    assert out.rules["mmsi:1"].startswith("17(b)/2(b): look-ahead escape")
+    assert "(17(a)(ii): overtaken by a vessel faster than our top speed" in out.rules["mmsi:1"]
     assert abs(out.chosen_vel_ned_mps[1]) > 0.15 and not out.avoidance.fallback and not out.messages
-    # the paper method stands on: no sideways velocity
-    assert abs(run_steps(PARAMS, fast, 3)[-1].chosen_vel_ned_mps[1]) < 0.05
+    assert out.avoidance.status.startswith("escape(clear")
+    # the paper method stands on: no sideways velocity, and no look-ahead
+    paper = run_steps(PARAMS, fast, 3)[-1]
+    assert abs(paper.chosen_vel_ned_mps[1]) < 0.05 and not (paper.avoidance and paper.avoidance.status.startswith("escape"))
 
 
 def test_that_no_safe_velocity_is_said_once_with_the_contact_and_the_reason():

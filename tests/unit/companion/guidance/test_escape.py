@@ -1,0 +1,99 @@
+import math
+
+import numpy as np
+import pytest
+
+from companion.guidance.avoidance import avoid_cones
+from companion.guidance.escape import SPEED_FRACTIONS, Envelope, escape_velocity, track_clearance_m, unicycle_tracks
+from companion.obstacle import Obstacle
+from companion.zones import ZONE_IDENT_PREFIX
+
+ENV = Envelope(turn_rate_radps=0.3, accel_mps2=0.06, top_speed_mps=0.55, lag_s=1.5)
+
+
+def contact(pos, vel, ident="mmsi:1", radius=3.5):
+    return Obstacle(ident, np.array(pos, float), np.array(vel, float), radius, 2.0)
+
+
+def test_that_a_held_course_and_speed_is_a_straight_line():
+    t = np.arange(0.0, 10.01, 0.5)
+    tr = unicycle_tracks(np.array([1.0, 2.0]), math.pi / 2, 0.4, np.zeros(1), np.array([0.4]), np.zeros(1), ENV, t)
+    assert np.allclose(tr[0], np.array([1.0, 2.0]) + 0.4 * t[:, None] * np.array([0.0, 1.0]), atol=1e-12)
+
+
+def test_that_speeding_up_follows_the_acceleration_after_the_lag():
+    # from rest, 0.5 m/s^2 to 1 m/s after a 1 s lag: 0 m at 1 s, 1 m at 3 s (half of 1 m/s x 2 s), 3 m at 5 s
+    env = Envelope(1.0, 0.5, 1.0, lag_s=1.0)
+    t = np.arange(0.0, 5.01, 0.5)
+    tr = unicycle_tracks(np.zeros(2), 0.0, 0.0, np.zeros(1), np.array([1.0]), np.zeros(1), env, t)
+    assert tr[0, 2, 0] == pytest.approx(0.0) and tr[0, 6, 0] == pytest.approx(1.0) and tr[0, 10, 0] == pytest.approx(3.0)
+
+
+def test_that_a_turn_follows_the_circle_of_its_rate():
+    # 1 m/s, 90 deg to starboard at pi/4 rad/s: after 2 s at (sin(w t), 1 - cos(w t)) / w = (4/pi, 4/pi)
+    env = Envelope(math.pi / 4, 0.1, 1.0)
+    t = np.arange(0.0, 2.0 + 1e-9, 0.001)
+    tr = unicycle_tracks(np.zeros(2), 0.0, 1.0, np.array([math.pi / 2]), np.array([1.0]), np.zeros(1), env, t)
+    assert tr[0, -1] == pytest.approx([4 / math.pi, 4 / math.pi], abs=1e-5)
+
+
+def test_that_the_clearance_is_the_least_disc_separation_over_the_horizon():
+    own = np.zeros((1, 21, 2))                      # holding still at the origin
+    ob = contact([10.0, 0.0], [-1.0, 0.0])          # straight at us: centres meet at 10 s
+    assert track_clearance_m(own, np.arange(0.0, 10.01, 0.5), 3.5, [ob])[0] == pytest.approx(-7.0)
+    assert track_clearance_m(own[:, :11], np.arange(0.0, 5.01, 0.5), 3.5, [ob])[0] == pytest.approx(10 - 5 - 7.0)
+
+
+def test_that_a_zone_edge_counts_as_its_half_plane():
+    # the edge's point 10 m north, own running east along it: sailing past the point is not past the shore
+    t = np.arange(0.0, 20.01, 0.5)
+    east = unicycle_tracks(np.zeros(2), math.pi / 2, 0.5, np.zeros(1), np.array([0.5]), np.zeros(1), ENV, t)
+    edge = contact([10.0, 0.0], [0.0, 0.0], ident=ZONE_IDENT_PREFIX + "a:0", radius=0.0)
+    assert track_clearance_m(east, t, 3.5, [edge])[0] == pytest.approx(10.0 - 3.5)
+
+
+def test_that_a_faster_overtaker_is_escaped_sideways_where_the_truncated_cone_runs_ahead():
+    # own at top speed north, a 1.0 m/s contact 13 m of separation astern on our track: the cone truncated at
+    # the 25 s band time keeps straight ahead (with the 1 m margin it catches us at 12 / 0.45 = 26.7 s); the
+    # 50 s look-ahead sees it catch us (at 13 / 0.45 = 28.9 s)
+    own_pos, own_vel = np.zeros(2), np.array([0.55, 0.0])
+    ob = contact([-20.0, 0.0], [1.0, 0.0])
+    cone = avoid_cones(own_vel, own_pos, 3.5, [ob], sides={}, horizon_s=25.0, h_s=6.0, margin_m=1.0,
+                       max_speed_mps=0.55)
+    assert np.allclose(cone.result.vel_ned_mps, own_vel, atol=1e-6)
+    choice = escape_velocity(own_vel, own_pos, 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0)
+    assert choice.safe and choice.clearance_m >= 3.0
+    V = choice.vel_ned_mps
+    assert abs(V[1]) > 0.3 and math.hypot(*V) <= 0.55 + 1e-9        # out of its path, within our top speed
+    # the clearance it claims, checked on a fine grid of the same manoeuvre
+    t = np.arange(0.0, 50.0 + 1e-9, 0.05)
+    tr = unicycle_tracks(own_pos, 0.0, 0.55, np.array([math.atan2(V[1], V[0])]), np.array([math.hypot(*V)]),
+                         np.zeros(1), ENV, t)
+    assert track_clearance_m(tr, t, 3.5, [ob])[0] == pytest.approx(choice.clearance_m, abs=0.05)
+
+
+def test_that_without_a_clear_escape_the_largest_clearance_answers():
+    # three 1 m/s contacts closing from north, east and west, 2 m of separation: nothing keeps 3 m
+    obs = [contact([9.0, 0.0], [-1.0, 0.0], "a"), contact([0.0, 9.0], [0.0, -1.0], "b"),
+           contact([0.0, -9.0], [0.0, 1.0], "c")]
+    choice = escape_velocity(np.array([0.4, 0.0]), np.zeros(2), 0.0, np.zeros(2), 3.5, obs, env=ENV,
+                             horizon_s=50.0, clearance_m=3.0)
+    assert not choice.safe
+    # the largest clearance over the courses (7.5 deg) and speeds, enumerated here
+    t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+    best = -math.inf
+    for course in np.radians(np.arange(-180.0, 180.0, 7.5)):
+        for speed in (0.0, *(0.55 * f for f in SPEED_FRACTIONS)):
+            tr = unicycle_tracks(np.zeros(2), 0.0, 0.0, np.array([course]), np.array([speed]), np.zeros(1), ENV, t)
+            best = max(best, track_clearance_m(tr, t, 3.5, obs)[0])
+    assert choice.clearance_m == pytest.approx(best, abs=0.01) and choice.clearance_m < 3.0
+
+
+def test_that_the_escape_held_wins_a_near_tie():
+    own_pos, own_vel = np.zeros(2), np.array([0.55, 0.0])
+    ob = contact([-20.0, 0.0], [1.0, 0.0])
+    free = escape_velocity(own_vel, own_pos, 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0)
+    mirror = free.vel_ned_mps * np.array([1.0, -1.0])     # the other side: as good, by symmetry
+    held = escape_velocity(own_vel, own_pos, 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0,
+                           previous=mirror)
+    assert np.allclose(held.vel_ned_mps, mirror)
