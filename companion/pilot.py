@@ -303,7 +303,8 @@ ESCAPE_HORIZON_BANDS = 2.0      # look-ahead horizon, in band times (50 s for Cy
 ESCAPE_CLEARANCE_M = 3.0        # disc separation the escape keeps over that horizon (AIS noise grows the disc 2-3 m)
 ESCAPE_TRIGGER_M = 1.0          # the look-ahead answers when the cone's answer keeps less from a faster contact
 ESCAPE_RELEASE_M = 1.0          # ... and hands back once the cone's answer keeps this much more than the clearance
-ESCAPE_HOLD_COST = 0.01         # (m/s)^2 of credit for the escape held: no toggling between near-equal ones
+ESCAPE_HOLD_COST = 0.05         # (m/s)^2 of credit for the escape held, and it stays acceptable down to
+ESCAPE_HOLD_CLEARANCE_M = 1.0   # this much less clearance: a commitment (slow escapes toggled course each 2 s)
 _ESCAPE_RULE = "17(b)/2(b): look-ahead escape from a vessel faster than our top speed"
 
 
@@ -343,7 +344,7 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     choice = escape_lookahead.escape_velocity(plan.desired_vel_ned_mps, eta[:2], heading, vel, params.disc_radius_m,
                                               plan.obstacles, env=env, horizon_s=horizon,
                                               clearance_m=ESCAPE_CLEARANCE_M, previous=memory.escape_vel,
-                                              hold_cost=ESCAPE_HOLD_COST)
+                                              hold_cost=ESCAPE_HOLD_COST, hold_clearance_m=ESCAPE_HOLD_CLEARANCE_M)
     rules = dict(rules)
     for ob in fast:
         rules[ob.ident] = f"{_ESCAPE_RULE} ({rules.get(ob.ident, _NO_ROLE_RULE)})"

@@ -14,8 +14,8 @@ constant-velocity prediction of every contact:
                   (a zone edge: the half-plane it stands for)
 
 The answer is the candidate velocity s_c (cos psi_c, sin psi_c) of least |V_c - U'|^2 among those
-whose clearance is at least ``clearance_m`` (the previous answer gets ``hold_cost`` of credit:
-no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
+whose clearance is at least ``clearance_m`` (the previous answer gets ``hold_cost`` of credit and
+``hold_clearance_m`` of slack: no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
 over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks).
 Pure numpy; the pilot (companion/pilot.py) decides when to ask.
 """
@@ -100,9 +100,10 @@ class EscapeChoice:
 def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, heading_rad: float,
                     own_vel_ned_mps: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle], *,
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
-                    hold_cost: float = 0.01) -> EscapeChoice:
+                    hold_cost: float = 0.01, hold_clearance_m: float = 0.0) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
-    velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit)."""
+    velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
+    acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step)."""
     U = np.asarray(desired_vel_ned_mps, float)
     speed = float(math.hypot(own_vel_ned_mps[0], own_vel_ned_mps[1]))
     courses = np.radians(np.arange(0.0, 360.0, COURSE_STEP_DEG))
@@ -124,9 +125,10 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     clear = track_clearance_m(tracks, t, own_disc_radius_m, obstacles)
     V = np.stack([S * np.cos(C), S * np.sin(C)], axis=-1)
     cost = np.sum((V - U) ** 2, axis=1)
+    safe = clear >= clearance_m
     if previous is not None:
         cost[-1] -= hold_cost
-    safe = clear >= clearance_m
+        safe[-1] = clear[-1] >= clearance_m - hold_clearance_m
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
     else:                                  # largest clearance (1 cm ties), then the cheapest
