@@ -41,6 +41,7 @@ from typing import Sequence
 
 import numpy as np
 
+from companion.guidance.escape import Envelope, unicycle_tracks   # the pilot's look-ahead drives the same unicycle
 from companion.guidance.risk import hull_envelope
 
 HEADING_STEP_DEG = 5.0
@@ -48,17 +49,6 @@ SPEED_FRACTIONS = (0.0, 0.5, 1.0)
 START_DELAYS_S = (0.0, 5.0, 10.0)
 DT_S = 0.25
 INNER_LAG_S = 3.0      # the pilot's PD loop takes ~3 s to turn the velocity (tests/unit/tools/test_escapability.py)
-
-
-@dataclass(frozen=True, slots=True)
-class Envelope:
-    """A unicycle envelope: turn rate (rad/s), acceleration (m/s^2, speeding up and slowing down), top
-    speed (m/s), and a lag (s) before any manoeuvre takes effect (the controller's response)."""
-
-    turn_rate_radps: float
-    accel_mps2: float
-    top_speed_mps: float
-    lag_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,15 +74,7 @@ def manoeuvre_tracks(pos_ned_m: np.ndarray, heading_rad: float, speed_mps: float
     speeds = np.array(SPEED_FRACTIONS) * env.top_speed_mps
     delays = np.array(START_DELAYS_S)
     D, S, P = np.meshgrid(delays, speeds, dpsi, indexing="ij")
-    D, S, P = D.reshape(-1, 1), S.reshape(-1, 1), P.reshape(-1, 1)
-    tm = np.clip(t[None, :] - D - env.lag_s, 0.0, None)       # manoeuvre time (0 while delayed)
-    psi = heading_rad + np.sign(P) * np.minimum(env.turn_rate_radps * tm, np.abs(P))
-    u = speed_mps + np.sign(S - speed_mps) * np.minimum(env.accel_mps2 * tm, np.abs(S - speed_mps))
-    vel = np.stack([u * np.cos(psi), u * np.sin(psi)], axis=-1)     # (M, K, 2)
-    pos = np.empty_like(vel)
-    pos[:, 0] = pos_ned_m
-    pos[:, 1:] = pos_ned_m + np.cumsum(0.5 * (vel[:, 1:] + vel[:, :-1]) * DT_S, axis=1)
-    return pos, t
+    return unicycle_tracks(pos_ned_m, heading_rad, speed_mps, P.ravel(), S.ravel(), D.ravel(), env, t), t
 
 
 def best_separation_m(pos_ned_m: np.ndarray, heading_rad: float, speed_mps: float, own_disc_radius_m: float,

@@ -159,6 +159,8 @@ ESCAPE_REGRESSIONS = [
                                  # noise: -0.64, -0.81, -1.41, -0.33
     # kept clear before and after (a whole-cone change broke them): cooperating ts1 against a faster target
     ("fast", 20, 59, False), ("fast", 20, 78, False),
+    ("fast", 20, 3, False),      # +0.005 with the first look-ahead: slow escapes toggled course every 2 s (the
+                                 # escape held is now a commitment: +1.75)
 ]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement.
 DEFAULT_REGRESSIONS = [

@@ -97,3 +97,24 @@ def test_that_the_escape_held_wins_a_near_tie():
     held = escape_velocity(own_vel, own_pos, 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0,
                            previous=mirror)
     assert np.allclose(held.vel_ned_mps, mirror)
+
+
+def test_that_the_escape_held_stays_while_it_keeps_most_of_the_clearance():
+    # a held escape that keeps 2.5 m (under the 3 m asked of a new choice) is kept with 1 m of slack,
+    # and given up for the cheapest clear one without it
+    own_pos, own_vel = np.zeros(2), np.array([0.55, 0.0])
+    ob = contact([-20.0, 0.0], [1.0, 0.0])
+    t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+    held, clear = None, None
+    for course in np.radians(np.arange(0.0, 180.0, 1.0)):        # the first course to starboard keeping 2.5 m
+        tr = unicycle_tracks(own_pos, 0.0, 0.55, np.array([course]), np.array([0.55]), np.zeros(1), ENV, t)
+        c = track_clearance_m(tr, t, 3.5, [ob])[0]
+        if 2.5 <= c < 3.0:
+            held, clear = 0.55 * np.array([math.cos(course), math.sin(course)]), c
+            break
+    assert held is not None
+    args = (own_vel, own_pos, 0.0, own_vel, 3.5, [ob])
+    kept = escape_velocity(*args, env=ENV, horizon_s=50.0, clearance_m=3.0, previous=held, hold_clearance_m=1.0)
+    assert np.allclose(kept.vel_ned_mps, held) and kept.clearance_m == pytest.approx(clear) and kept.safe
+    fresh = escape_velocity(*args, env=ENV, horizon_s=50.0, clearance_m=3.0, previous=held, hold_clearance_m=0.0)
+    assert not np.allclose(fresh.vel_ned_mps, held) and fresh.clearance_m >= 3.0
