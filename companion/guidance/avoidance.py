@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numba
 import numpy as np
 
+from companion.guidance import cone_kernel
 from companion.obstacle import Obstacle
 from companion.qp import Backend, solve_qp
 from companion.zones import is_zone_ident
@@ -362,28 +364,71 @@ _ESCAPE_DIRECTIONS = 48
 _ESCAPE_SPEEDS = (1.0, 0.66, 0.33)
 
 
+_ESCAPE_COS = np.array([math.cos(2.0 * math.pi * k / _ESCAPE_DIRECTIONS) for k in range(_ESCAPE_DIRECTIONS)])
+_ESCAPE_SIN = np.array([math.sin(2.0 * math.pi * k / _ESCAPE_DIRECTIONS) for k in range(_ESCAPE_DIRECTIONS)])
+
+
+def _escape_candidates(desired_vel_ned_mps: np.ndarray, max_speed_mps: float) -> np.ndarray:
+    """(2 + 48 * 3, 2) velocities max_cpa_velocity weighs: stop, the desired one, then 48 headings at 3 speeds."""
+    f = np.array([s * max_speed_mps for s in _ESCAPE_SPEEDS])
+    ring = np.stack([np.outer(_ESCAPE_COS, f), np.outer(_ESCAPE_SIN, f)], axis=-1).reshape(-1, 2)
+    return np.vstack([np.zeros((1, 2)), np.asarray(desired_vel_ned_mps, float)[None, :], ring])
+
+
+def separations_within_m(own_pos_ned_m: np.ndarray, vels_ned_mps: np.ndarray, obstacles: Sequence[Obstacle],
+                         own_disc_radius_m: float, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_separation_within_m` for C own velocities (C, 2) and k obstacles at once: (C, k) m, and
+    the mask (k,) of zone edges. Same operations as the scalar functions, in their order (numpy arrays
+    instead of a Python loop: the max-CPA fallback weighs 146 velocities against every contact)."""
+    k = len(obstacles)
+    V = np.asarray(vels_ned_mps, float)
+    zone = np.array([is_zone_ident(ob.ident) for ob in obstacles], dtype=bool)
+    out = np.empty((V.shape[0], k))
+    if not k:
+        return out, zone
+    P = np.array([ob.pos_ned_m for ob in obstacles], dtype=float)
+    radii = own_disc_radius_m + np.array([ob.disc_radius_m for ob in obstacles], dtype=float)
+    own = np.asarray(own_pos_ned_m, float)
+    ships = ~zone
+    if ships.any():
+        Vj = np.array([ob.vel_ned_mps for ob, z in zip(obstacles, zone) if not z], dtype=float)
+        rx, ry = P[ships, 0] - own[0], P[ships, 1] - own[1]
+        vx, vy = Vj[:, 0][None, :] - V[:, 0][:, None], Vj[:, 1][None, :] - V[:, 1][:, None]
+        vv = vx * vx + vy * vy
+        moving = ~(vv < 1e-12)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(moving, np.minimum(horizon_s, np.maximum(0.0, -(rx * vx + ry * vy) / np.where(moving, vv, 1.0))),
+                         0.0)
+        out[:, ships] = np.hypot(rx + vx * t, ry + vy * t) - radii[ships]
+    if zone.any():
+        d = own[None, :] - P[zone]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        n = np.where((dist > 1e-9)[:, None], d / np.where(dist > 1e-9, dist, 1.0)[:, None], np.array([1.0, 0.0]))
+        out[:, zone] = dist - radii[zone] + horizon_s * np.minimum(
+            0.0, V[:, 0][:, None] * n[:, 0][None, :] + V[:, 1][:, None] * n[:, 1][None, :])
+    return out, zone
+
+
 def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                      obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
     Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
     does not, whatever the traffic; among those the least zone overlap wins, then the worst contact.
-    Ties (within 1 cm) go to the velocity nearest the desired one."""
-    cands = [np.zeros(2), np.asarray(desired_vel_ned_mps, float)]
-    for k in range(_ESCAPE_DIRECTIONS):
-        a = 2.0 * math.pi * k / _ESCAPE_DIRECTIONS
-        for f in _ESCAPE_SPEEDS:
-            cands.append(f * max_speed_mps * np.array([math.cos(a), math.sin(a)]))
-    best, best_key, best_sep = cands[0], None, -math.inf
-    for v in cands:
-        seps = [(_separation_within_m(own_pos_ned_m, v, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s),
-                 is_zone_ident(ob.ident)) for ob in obstacles]
-        sep = min((d for d, _ in seps), default=math.inf)
-        shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
-        key = (round(shore, 2), round(sep, 2), -float(np.hypot(*(v - desired_vel_ned_mps))))
+    Ties (within 1 cm) go to the velocity nearest the desired one. Cost: one (146, k) array pass
+    (:func:`separations_within_m`), not 146 k Python calls (~45 ms at 30 contacts)."""
+    U = np.asarray(desired_vel_ned_mps, float)
+    cands = _escape_candidates(U, max_speed_mps)
+    seps, zone = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s)
+    sep_c = seps.min(axis=1, initial=math.inf).tolist()
+    shore_c = np.minimum(seps[:, zone], 0.0).min(axis=1, initial=0.0).tolist()
+    dist_c = np.hypot(cands[:, 0] - U[0], cands[:, 1] - U[1]).tolist()
+    best, best_key, best_sep = 0, None, -math.inf
+    for c, (sep, shore, dist) in enumerate(zip(sep_c, shore_c, dist_c)):
+        key = (round(shore, 2), round(sep, 2), -dist)
         if best_key is None or key > best_key:
-            best, best_key, best_sep = v, key, sep
-    return best, best_sep
+            best, best_key, best_sep = c, key, sep
+    return cands[best].copy(), best_sep
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -395,6 +440,39 @@ class ConeAvoidance:
     sides: dict[str, Side]
     departed: tuple[str, ...]
     unavoidable: tuple[str, ...]
+
+
+COMPILED_CONES = True    # avoid_cones with the planar backend: the compiled twin of its loop (cone_kernel)
+_SIDE_NAMES: tuple[Side, Side] = ("port", "starboard")
+
+
+def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
+                          horizon_s, h_s, margin_m, max_speed_mps, stacked) -> ConeAvoidance | None:
+    """avoid_cones' answer from companion.guidance.cone_kernel when it is optimal; None: run the Python loop
+    (no velocity left, or a decision within rounding of its threshold)."""
+    k = len(obstacles)
+    if stacked is None:
+        stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
+                   np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
+                   np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
+    codes = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
+    asked = np.array([codes[sides.get(ob.ident)] for ob in obstacles], dtype=np.int64)
+    is_radial = np.array([ob.ident in radial for ob in obstacles], dtype=np.bool_) if radial else np.zeros(k, np.bool_)
+    cost = np.array([departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST) for ob in obstacles], dtype=float)
+    x = np.empty(2)
+    side_out, changed, threat = np.empty(k, np.int64), np.empty(k, np.bool_), np.empty(k, np.bool_)
+    t0 = time.perf_counter()
+    status, active = cone_kernel.cone_qp(
+        stacked[0], stacked[1], stacked[2], is_radial, asked, cost, float(own_pos_ned_m[0]), float(own_pos_ned_m[1]),
+        float(own_disc_radius_m), float(U[0]), float(U[1]), float(horizon_s), float(h_s), float(margin_m),
+        float(max_speed_mps), MAX_SIDE_CHOICES, _OCT, x, side_out, changed, threat)
+    us = (time.perf_counter() - t0) * 1e6
+    if status != 0:
+        return None
+    sides_kept = {ob.ident: _SIDE_NAMES[c] for ob, c in zip(obstacles, side_out) if c >= 0}
+    departed = tuple(ob.ident for ob, ch, c in zip(obstacles, changed, side_out)
+                     if ch and sides.get(ob.ident) is not None and _SIDE_NAMES[c] != sides.get(ob.ident))
+    return ConeAvoidance(AvoidanceResult(x, "optimal", False, int(active), us), sides_kept, departed, ())
 
 
 def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
@@ -418,6 +496,12 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                                 margin_m=margin_m, max_speed_mps=max_speed_mps, stacked=stacked)
         if far.any():
             obstacles = [ob for ob, f in zip(obstacles, far) if not f]
+    if backend == "planar" and COMPILED_CONES:
+        fast = _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
+                                     horizon_s, h_s, margin_m, max_speed_mps,
+                                     stacked if obstacles is everyone else None)
+        if fast is not None:
+            return fast
     rows: list[ConeRow] = []
     for ob in obstacles:
         if ob.ident in radial:
