@@ -455,19 +455,18 @@ class Tracker:
         idents = sorted(self._tracks)
         tracks = [self._tracks[i] for i in idents]
         x = np.array([tr.x for tr in tracks])                      # (N, 4)
-        p = np.array([tr.p for tr in tracks])                      # (N, 4, 4)
+        p = np.array([tr.p for tr in tracks]).reshape(-1, 16)      # (N, 16): row-major (4, 4)
         dt = t_s - np.array([tr.t_s for tr in tracks])             # (N,)
         pos = x[:, :2] + dt[:, None] * x[:, 2:]
         qn = self.settings.accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
-        a = p[:, 0, 0] + dt * (p[:, 0, 2] + p[:, 2, 0]) + dt * dt * p[:, 2, 2] + qn
-        d = p[:, 1, 1] + dt * (p[:, 1, 3] + p[:, 3, 1]) + dt * dt * p[:, 3, 3] + qn
-        b = p[:, 0, 1] + dt * (p[:, 0, 3] + p[:, 2, 1]) + dt * dt * p[:, 2, 3]
+        a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
+        d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
+        b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
         sigma = np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0)).tolist()
         k = self.settings.disc_sigma_factor
-        return [Obstacle(ident=ident, pos_ned_m=pos[i], vel_ned_mps=x[i, 2:],
-                         disc_radius_m=tr.last.disc_radius_m + k * sigma[i],
-                         hull_radius_m=tr.last.hull_radius_m, pos_sigma_m=sigma[i])
-                for i, (ident, tr) in enumerate(zip(idents, tracks))]
+        # rows by iteration (views, as pos[i] and x[i, 2:] were; a third of the cost at 20 contacts)
+        return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i)
+                for ident, tr, pos_i, vel_i, s_i in zip(idents, tracks, pos, x[:, 2:], sigma)]
 
     def last_report_s(self, ident: str) -> float:
         """Source time of the newest report applied to a track (s)."""
