@@ -15,7 +15,10 @@ companion``, guided_always). Reported per N:
 
 Issue 14's goals are ratios from this one run, under ``ratios``: the 20-contact cycle over one
 pilot step (``tools.bench``'s step, timed in this process just before; goal <= 2) and the
-200-contact cycle over the 20-contact one (goal <= 4).
+200-contact cycle over the 20-contact one (goal <= 4). Beside them, ``paced_step_us``: the pilot step with 20
+contacts called once per cycle period (as the companion calls it) rather than back to back, and
+``cycle_20_over_paced_step_20``: what the node adds to such a step (the hot loop's step runs with warm caches;
+after each pause the step, in CPU time too, costs several times more on a loaded machine).
 """
 
 from __future__ import annotations
@@ -202,6 +205,32 @@ def pilot_step_us(n: int = 1000) -> dict:
     return bench_step(n, np.random.default_rng(2024))
 
 
+def paced_step_us(n_contacts: int = 20, pause_s: float = 0.02, n: int = 150) -> dict:
+    """The pilot step with ``n_contacts`` still contacts on :func:`contact_ring`, called once every ``pause_s``
+    (the companion's cycle at the default speedup) instead of back to back: median/p99 us, wall and this
+    thread's CPU. Between cycles the other processes run and the step starts with cold caches; on a loaded
+    2-core machine that costs it several times the hot loop's figure, in CPU time as well (not preemption)."""
+    import numpy as np
+
+    from companion.obstacle import Obstacle
+    from companion.pilot import PilotMemory, PilotParams, pilot_step
+    from companion.settings import load_settings
+    from companion.vessel import load_vessel
+    params = PilotParams.build(load_settings(), load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+    obstacles = [Obstacle(f"mmsi:{i}", np.array(ne), np.array([0.2, 0.0]), 5.0, 2.0)
+                 for i, ne in enumerate(contact_ring(n_contacts))]
+    eta, nu, goal = np.zeros(3), np.array([0.3, 0.0, 0.0]), np.array([100.0, 0.0])
+    memory, wall, cpu = PilotMemory(), [], []
+    for i in range(n):
+        time.sleep(pause_s)
+        c0, t0 = time.thread_time_ns(), time.perf_counter()
+        _out, memory = pilot_step(params, memory, eta, nu, obstacles, goal, i * 0.1)
+        wall.append((time.perf_counter() - t0) * 1e6)
+        cpu.append((time.thread_time_ns() - c0) * 1e-3)
+    return {"contacts": n_contacts, "pause_s": pause_s, "median": round(percentile_us(wall, 50), 1),
+            "p99": round(percentile_us(wall, 99), 1), "cpu_median": round(percentile_us(cpu, 50), 1)}
+
+
 def ratios(pilot: dict, cycles: dict[int, dict]) -> dict:
     """The goal ratios of medians (None where a contact count was not run)."""
     c20, c200 = cycles.get(20), cycles.get(200)
@@ -232,10 +261,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=5.0, help="autopilot seconds per wall second")
     args = ap.parse_args(argv)
     pilot = pilot_step_us()
+    paced = paced_step_us(20, 0.1 / args.speedup)
     with tempfile.TemporaryDirectory() as tmp:
         results = [bench_one(n, args.seconds, args.speedup, Path(tmp)) for n in args.contacts]
     cycles = {r["contacts"]: r["cycle_us"] for r in results}
-    print(json.dumps({"pilot_step_us": pilot, "ratios": ratios(pilot, cycles), "results": results}, indent=2))
+    out = ratios(pilot, cycles)
+    if 20 in cycles:    # beside the goal: what of the cycle is the node's own, against a step paced like the cycle
+        out["cycle_20_over_paced_step_20"] = round(cycles[20]["median"] / paced["median"], 2)
+    print(json.dumps({"pilot_step_us": pilot, "paced_step_us": paced, "ratios": out, "results": results}, indent=2))
     return 0
 
 
