@@ -1,0 +1,66 @@
+"""Compile every numba kernel of the companion's control step once, before the first fix.
+
+numba compiles a kernel at its first call, or loads it from its cache (``cache=True``, beside the source in
+``__pycache__``). Left to itself, the first call of a guidance kernel comes at the first encounter: on a fresh
+copy with no cache the 6-hour soak's first emergency step took 49.6 s of wall time on a loaded machine, a control
+step stalled while a contact closed. ``python -m companion`` therefore calls :func:`compile_kernels` at start-up
+(about 1 s from the cache, tens of seconds the first time), and the test session does the same.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import time
+
+import numpy as np
+
+
+def compile_kernels() -> float:
+    """Compile (or load) every kernel the pilot step, the allocation and the vessel model call; seconds taken."""
+    t0 = time.perf_counter()
+    from companion.control.allocation import allocate
+    from companion.guidance.avoidance import avoid_cones, redundant_cutoffs
+    from companion.guidance.colregs import _alteration_search, _risk_screen
+    from companion.obstacle import Obstacle
+    from companion.pilot import _least_ttc
+    from companion.qp import solve_qp
+    from companion.vessel import (VesselModel, coriolis_damping_force, load_vessel, rk4_many, rk4_step,
+                                  state_derivative)
+
+    vc = load_vessel("cybership2")
+    allocate(vc.actuator, vc.allocation, np.array([1.0, 0.2, 0.1]), np.zeros(len(vc.actuator)))
+    model = VesselModel.from_config(vc)
+    z = np.zeros(3)
+    rk4_step(model, z, z, z, 0.05)
+    state_derivative(model, z, z, z)
+    coriolis_damping_force(model, z)
+    rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
+    for side, astern in ((1, True), (-1, False)):
+        _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)
+    P, V, R = np.ones((2, 2)), np.zeros((2, 2)), np.ones(2)
+    _risk_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 60.0, 3.0, 0.05)
+    _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
+    redundant_cutoffs(np.zeros(2), np.zeros(2), 1.0, [], radial=frozenset(), horizon_s=25.0, margin_m=1.0,
+                      max_speed_mps=0.5, stacked=(P, V, R))
+    near = Obstacle("w", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 1.0, 0.5)
+    avoid_cones(np.array([0.3, 0.0]), np.zeros(2), 1.0, [near], sides={}, horizon_s=25.0, h_s=6.0, margin_m=0.3,
+                max_speed_mps=0.5, backend="planar")   # the planar QP and the compiled cone QP
+    solve_qp(np.eye(2), np.zeros(2), np.eye(2), -np.ones(2), np.ones(2), backend="planar")   # the pilot's own QPs
+    return time.perf_counter() - t0
+
+
+def signatures() -> dict[str, frozenset[str]]:
+    """The compiled signatures of every numba kernel of the companion package, by ``module.name``."""
+    import companion
+    from numba.core.registry import CPUDispatcher
+
+    out = {}
+    for info in pkgutil.walk_packages(companion.__path__, "companion."):
+        if info.name.endswith("__main__"):
+            continue
+        mod = importlib.import_module(info.name)
+        for name, obj in vars(mod).items():
+            if isinstance(obj, CPUDispatcher) and obj.__module__ == info.name:
+                out[f"{info.name}.{name}"] = frozenset(map(str, obj.signatures))
+    return out
