@@ -413,7 +413,9 @@ def test_that_scenario_zones_become_outlines_of_the_right_shape():
 def test_that_a_long_live_recording_goes_on_in_segments_of_bounded_chunks_that_read_back_as_one(tmp_path):
     # rerun keeps an index entry of every chunk of the open file in memory: the open file's chunks are the bound
     path = tmp_path / "own.rrd"
-    rec = recorder.LiveRecorder(path, app_id="usv_companion", recording_id="seg", vessel_name="own", period_s=0.01,
+    # the writer thread never wakes by itself (period_s): the test drains as it would, every 2 s of sim time, so
+    # the batches do not depend on the machine's load (a loaded machine let the queue grow into one big batch)
+    rec = recorder.LiveRecorder(path, app_id="usv_companion", recording_id="seg", vessel_name="own", period_s=1e6,
                                 batch_sim_s=2.0, max_wait_s=1e6, segment_chunks=150)
     obs = [Obstacle("mmsi:235000001", np.array([10.0, 0.0]), np.zeros(2), 3.0, 2.0, pos_sigma_m=0.5)]
     n = 600
@@ -421,7 +423,7 @@ def test_that_a_long_live_recording_goes_on_in_segments_of_bounded_chunks_that_r
         t = 0.1 * k
         rec.log_cycle(t, np.array([0.05 * k, 0.0, 0.0]), np.array([0.5, 0.0, 0.0]), 3.5, 2.0, make_output(t), obs)
         if k % 20 == 19:
-            time.sleep(0.03)       # the writer batches meanwhile (every 2 s of sim time: 20 cycles)
+            rec._drain()           # the writer's batch (every 2 s of sim time: 20 cycles)
     rec.close()
     assert rec.paths[0] == path and rec.paths[1] == tmp_path / "own-002.rrd"
     assert len(rec.paths) >= 3 and set(tmp_path.glob("own*.rrd")) == set(rec.paths)
