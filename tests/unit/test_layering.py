@@ -26,7 +26,7 @@ FLOORS: tuple[tuple[str, int], ...] = (
     ("companion/link/*", 4), ("companion/node*", 4), ("companion/recorder*", 4),
     ("sim_bridge/world.py", 2), ("sim_bridge/*", 4),
     ("companion/guidance/*", 2), ("companion/control/*", 2),
-    ("companion/pilot*", 3), ("companion/settings.py", 3),
+    ("companion/pilot*", 3), ("companion/settings.py", 3), ("companion/kernels.py", 3),
     ("companion/*", 1),
 )
 
