@@ -137,14 +137,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyFileError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-    from companion.kernels import compile_kernels   # every input checked: now, not at the first encounter
-    log(f"control kernels ready in {compile_kernels():.1f} s")
     try:  # a refused TCP connect or an absent serial device is retried inside the link, with back-off
         link = Link(args.connect, source_system=args.sysid, log=log, signing_key=key,
                     allow_unsigned=args.allow_unsigned or settings.link.allow_unsigned)
     except (OSError, ValueError, OverflowError) as exc:  # OverflowError: pymavlink's bind of a port > 65535
         print(f"error: cannot open {args.connect}: {exc}", file=sys.stderr)
         return 2
+    from companion.kernels import compile_kernels   # every input checked: now, not at the first encounter
+    log(f"control kernels ready in {compile_kernels():.1f} s")
     recorder = None
     if args.record:
         from companion.recorder import LiveRecorder
