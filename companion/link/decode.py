@@ -237,7 +237,8 @@ def undo_ap_ais_scale(lat_e7: int, lon_e7: int) -> tuple[float, float] | None:
     or None if they are not both trunc(n * AP_AIS_E7_PER_NMEA) for an integer n (not from AP_AIS's
     conversion: a value from any other source matches by chance with odds of about 1 in 280)."""
     raw = [round(v / AP_AIS_E7_PER_NMEA) for v in (lat_e7, lon_e7)]
-    if all(math.trunc(n * AP_AIS_E7_PER_NMEA) == v for n, v in zip(raw, (lat_e7, lon_e7))):
+    if (abs(raw[0]) <= 90 * NMEA_PER_DEG and abs(raw[1]) <= 180 * NMEA_PER_DEG   # an NMEA position is on the globe
+            and all(math.trunc(n * AP_AIS_E7_PER_NMEA) == v for n, v in zip(raw, (lat_e7, lon_e7)))):
         return raw[0] / NMEA_PER_DEG, raw[1] / NMEA_PER_DEG
     return None
 

@@ -206,6 +206,13 @@ def test_that_positions_not_scaled_by_ap_ais_are_rarely_touched_and_never_far():
     assert 20_000 / 280 * 0.6 < moved < 20_000 / 280 * 1.5
 
 
+
+@pytest.mark.parametrize("lat_e7,lon_e7", [(899_999_999, 0), (-899_999_999, 0), (0, 1_799_999_999), (0, -1_799_999_999)])
+def test_that_the_ap_ais_scale_undo_never_moves_a_position_off_the_globe(lat_e7, lon_e7):
+    # 89.9999999 deg matches AP_AIS's pattern, and its "NMEA value" would be 90.0000033 deg (found by hypothesis)
+    got = decode.undo_ap_ais_scale(lat_e7, lon_e7)
+    assert got is None or (abs(got[0]) <= 90.0 and abs(got[1]) <= 180.0)
+
 def gpi(**kw):
     base = dict(time_boot_ms=1000, lat=-352950000, lon=1491250000, vx=10, vy=-20, hdg=9000)
     base.update(kw)
