@@ -35,20 +35,26 @@ def _near(a, b):
 
 
 @numba.njit(cache=True)
+def _radial_row(own_n, own_e, own_R, pn, pe, vn, ve, Rj, margin_m, h_s, out):
+    """Eq. 9's row of one contact (avoidance.constraint_rows) into out[0:3]; returns the distance tie."""
+    dn, de = own_n - pn, own_e - pe
+    dist = math.hypot(dn, de)
+    tie = _near(dist, 1e-9)
+    if dist < 1e-9:
+        dn, de, dist = 1.0, 0.0, 1.0
+    nx, ny = dn / dist, de / dist
+    sep = dist - (own_R + Rj) - margin_m
+    out[0], out[1], out[2] = nx, ny, nx * vn + ny * ve - sep / h_s
+    return tie
+
+
+@numba.njit(cache=True)
 def _row(own_n, own_e, own_R, pn, pe, vn, ve, Rj, Un, Ue, horizon_s, margin_m, h_s, side, leg, radial, out):
     """One contact's half-plane into out[0:2] (a), out[2] (lo); returns (side code, threat, tie).
 
     radial: eq. 9's row (avoidance.constraint_rows); else avoidance.cone_row's three branches."""
     if radial:
-        dn, de = own_n - pn, own_e - pe
-        dist = math.hypot(dn, de)
-        tie = _near(dist, 1e-9)
-        if dist < 1e-9:
-            dn, de, dist = 1.0, 0.0, 1.0
-        nx, ny = dn / dist, de / dist
-        sep = dist - (own_R + Rj) - margin_m
-        out[0], out[1], out[2] = nx, ny, nx * vn + ny * ve - sep / h_s
-        return NO_SIDE, False, tie
+        return NO_SIDE, False, _radial_row(own_n, own_e, own_R, pn, pe, vn, ve, Rj, margin_m, h_s, out)
     px, py = pn - own_n, pe - own_e
     R = own_R + Rj + margin_m
     dist = math.hypot(px, py)
@@ -56,15 +62,7 @@ def _row(own_n, own_e, own_R, pn, pe, vn, ve, Rj, Un, Ue, horizon_s, margin_m, h
         return NO_SIDE, False, True
     if dist <= R + 1e-9:
         # avoidance.constraint_rows of this one contact (own minus contact: the exact negation of px, py)
-        dn, de = own_n - pn, own_e - pe
-        dist2 = math.hypot(dn, de)
-        tie = _near(dist2, 1e-9)
-        if dist2 < 1e-9:
-            dn, de, dist2 = 1.0, 0.0, 1.0
-        nx, ny = dn / dist2, de / dist2
-        sep = dist2 - (own_R + Rj) - margin_m
-        out[0], out[1], out[2] = nx, ny, nx * vn + ny * ve - sep / h_s
-        return NO_SIDE, True, tie
+        return NO_SIDE, True, _radial_row(own_n, own_e, own_R, pn, pe, vn, ve, Rj, margin_m, h_s, out)
     wx, wy = Un - vn, Ue - ve
     cx, cy = wx - px / horizon_s, wy - py / horizon_s
     dot1 = cx * px + cy * py
