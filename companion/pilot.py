@@ -77,6 +77,7 @@ class PilotMemory:
     sides: Mapping[str, Side] = field(default_factory=dict)      # cone side latched per contact
     announced: frozenset[str] = frozenset()                      # contacts already reported unavoidable
     escape_vel: np.ndarray | None = None                         # look-ahead escape held (2,), None: not escaping
+    escape_fast: frozenset[str] = frozenset()                    # contacts the look-ahead counts as faster than us
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -264,14 +265,14 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
 
     near = plan.nearest_separation_m <= g.d_cr_m + g.hysteresis_m or plan.mode in ("colregs", "emergency")
     avoidance, rules, unavoidable, sides = None, {}, (), memory.sides
-    escape_vel = None
+    escape_vel, escape_fast = None, frozenset()
     if chosen_vel_override is not None:
         V = np.asarray(chosen_vel_override, dtype=float)
     elif near and g.method == "velocity_obstacle":
         avoidance, rules, unavoidable, sides = _avoid_cones(params, memory, plan, eta[:2], float(eta[2]))
         if plan.mode in ("colregs", "emergency"):
-            avoidance, rules, unavoidable, escape_vel = _escape_faster(params, memory, plan, eta, vel, avoidance,
-                                                                       rules, unavoidable)
+            avoidance, rules, unavoidable, escape_vel, escape_fast = _escape_faster(
+                params, memory, plan, eta, vel, avoidance, rules, unavoidable)
         V = avoidance.vel_ned_mps
     elif near:
         avoidance = avoid(plan.desired_vel_ned_mps, eta[:2], params.disc_radius_m, plan.obstacles, h_s=g.h_s,
@@ -298,7 +299,8 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
-    return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced, escape_vel)
+    return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced, escape_vel,
+                            escape_fast)
 
 
 # The look-ahead escape (companion/guidance/escape.py): the hull as the pilot drives it, a nominal
@@ -309,6 +311,9 @@ ESCAPE_TRIGGER_M = 1.0          # the look-ahead answers when the cone's answer 
 ESCAPE_RELEASE_M = 1.0          # ... and hands back once the cone's answer keeps this much more than the clearance
 ESCAPE_HOLD_COST = 0.05         # (m/s)^2 of credit for the escape held, and it stays acceptable down to
 ESCAPE_HOLD_CLEARANCE_M = 1.0   # this much less clearance: a commitment (slow escapes toggled course each 2 s)
+ESCAPE_FAST_HYSTERESIS_MPS = 0.1  # a contact once faster than our top speed stays so down to this much below it:
+                                  # AIS speed noise (~0.05 m/s, 1 sigma) of a contact near our top speed switched
+                                  # the look-ahead on and off, each switch a new course (fast-4-00930)
 _ESCAPE_RULE = "17(b)/2(b): look-ahead escape from a vessel faster than our top speed"
 
 
@@ -322,11 +327,15 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
                    cone: AvoidanceResult, rules: dict, unavoidable: tuple):
     """Rule 17(b) against a contact faster than our top speed: if the cone's answer (clear for the band
     time) is infeasible, or is caught by a faster contact within the look-ahead horizon, or an escape is
-    held, the look-ahead's velocity answers. (avoidance, rules, unavoidable, escape held)."""
+    held, the look-ahead's velocity answers. (avoidance, rules, unavoidable, escape held, contacts counted
+    faster: latched with ESCAPE_FAST_HYSTERESIS_MPS)."""
     g = params.settings.guidance
-    fast = [ob for ob in plan.obstacles if not is_zone_ident(ob.ident) and ob.speed_mps > g.max_speed_mps]
+    latched = memory.escape_fast
+    fast = [ob for ob in plan.obstacles if not is_zone_ident(ob.ident) and ob.speed_mps > g.max_speed_mps - (
+        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)]
+    fast_ids = frozenset(ob.ident for ob in fast)
     if not fast:
-        return cone, rules, unavoidable, None
+        return cone, rules, unavoidable, None, fast_ids
     env = escape_envelope(params)
     horizon = ESCAPE_HORIZON_BANDS * params.band_time_s
     heading = float(eta[2])
@@ -344,7 +353,7 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     if not cone.fallback:
         c_fast = clear_of(cone.vel_ned_mps, fast)
         if c_fast >= (ESCAPE_CLEARANCE_M + ESCAPE_RELEASE_M if held else ESCAPE_TRIGGER_M):
-            return cone, rules, unavoidable, None
+            return cone, rules, unavoidable, None, fast_ids
     choice = escape_lookahead.escape_velocity(plan.desired_vel_ned_mps, eta[:2], heading, vel, params.disc_radius_m,
                                               plan.obstacles, env=env, horizon_s=horizon,
                                               clearance_m=ESCAPE_CLEARANCE_M, previous=memory.escape_vel,
@@ -359,7 +368,7 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     result = replace(cone, vel_ned_mps=choice.vel_ned_mps,
                      status=f"escape({'clear' if choice.safe else 'max_cpa'},{cone.status})",
                      fallback=choice.clearance_m < 0.0, violation_m=max(0.0, -choice.clearance_m))
-    return result, rules, unav, choice.vel_ned_mps
+    return result, rules, unav, choice.vel_ned_mps, fast_ids
 
 
 def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,

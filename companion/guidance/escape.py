@@ -16,7 +16,9 @@ constant-velocity prediction of every contact:
 The answer is the candidate velocity s_c (cos psi_c, sin psi_c) of least |V_c - U'|^2 among those
 whose clearance is at least ``clearance_m`` (the previous answer gets ``hold_cost`` of credit and
 ``hold_clearance_m`` of slack: no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
-over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks).
+over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks), or the previous answer
+while its clearance is within ``hold_clearance_m`` of the largest (under AIS noise near-equal courses on either side
+of a contact otherwise swapped with each report).
 Pure numpy; the pilot (companion/pilot.py) decides when to ask.
 """
 
@@ -131,6 +133,9 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
         safe[-1] = clear[-1] >= clearance_m - hold_clearance_m
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
+    elif previous is not None and clear[-1] >= clear.max() - hold_clearance_m:
+        i = len(C) - 1                     # the escape held, while within the slack of the largest clearance:
+        # near-equal max-CPA courses on either side of a contact swapped with each AIS report (fast-4-00451)
     else:                                  # largest clearance (1 cm ties), then the cheapest
         key = np.round(clear, 2)
         best = np.flatnonzero(key == key.max())
