@@ -162,6 +162,15 @@ ESCAPE_REGRESSIONS = [
     ("fast", 20, 3, False),      # +0.005 with the first look-ahead: slow escapes toggled course every 2 s (the
                                  # escape held is now a commitment: +1.75)
 ]
+# Broken (or not fixed) by the look-ahead under AIS noise (10^4 campaign of seed 4), fixed by holding the max-CPA
+# answer within the slack and latching "faster than our top speed" with 0.1 m/s of hysteresis:
+NOISE_ESCAPE_REGRESSIONS = [
+    ("fast", 4, 357, True),      # -1.157: max-CPA answers swapped sides with each AIS report
+    ("fast", 4, 451, True),      # -1.895: cooperating ts1 vs ts2 (0.51 m/s read 0.62): max-CPA answers swapped sides
+    ("fast", 4, 609, True),      # -0.175 (three controlled: max-CPA answers swapped sides)
+    ("fast", 4, 930, True),      # -0.640: a 0.55 m/s contact read 0.46-0.61 m/s switched the look-ahead on and off
+    ("fast", 4, 280, True),      # -0.488 (failed before the look-ahead too)
+]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement.
 DEFAULT_REGRESSIONS = [
     ("fast", 3, 2075, False),    # -3.761: the hulls touched (3 targets faster than our top speed)
@@ -194,7 +203,8 @@ def test_that_faster_traffic_from_the_campaigns_is_escaped_sideways(family, seed
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("family,seed,index,noise", PAST_REGRESSIONS + ESCAPE_REGRESSIONS,
-                         ids=[_regression_id(c) for c in PAST_REGRESSIONS + ESCAPE_REGRESSIONS])
+@pytest.mark.parametrize("family,seed,index,noise", PAST_REGRESSIONS + ESCAPE_REGRESSIONS + NOISE_ESCAPE_REGRESSIONS,
+                         ids=[_regression_id(c) for c in PAST_REGRESSIONS + ESCAPE_REGRESSIONS
+                              + NOISE_ESCAPE_REGRESSIONS])
 def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise)

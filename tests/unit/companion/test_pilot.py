@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from companion.obstacle import Obstacle
-from companion.pilot import PilotMemory, PilotParams, pilot_step
+from companion.pilot import ESCAPE_FAST_HYSTERESIS_MPS, PilotMemory, PilotParams, pilot_step
 from companion.settings import load_settings
 from companion.vessel import load_vessel
 
@@ -112,6 +112,28 @@ def test_that_overtaken_by_a_faster_vessel_we_get_out_of_its_path_and_say_which_
     # the paper method stands on: no sideways velocity, and no look-ahead
     paper = run_steps(PARAMS, fast, 3)[-1]
     assert abs(paper.chosen_vel_ned_mps[1]) < 0.05 and not (paper.avoidance and paper.avoidance.status.startswith("escape"))
+
+
+def test_that_a_contact_once_faster_than_us_stays_so_for_the_look_ahead_down_to_the_hysteresis():
+    # AIS speed noise of a contact near our top speed (0.55 m/s) switched the look-ahead on and off, each
+    # switch a new course (fast-4-00930): once over the top speed, it counts as faster down to 0.1 m/s below
+    assert ESCAPE_FAST_HYSTERESIS_MPS == pytest.approx(0.1)
+
+    def statuses(speeds):
+        mem, pos, out = PilotMemory(), np.array([-13.0, 0.5]), []
+        for k, s in enumerate(speeds):   # 6 m of separation astern: the colregs band by distance throughout
+            ob = Obstacle("mmsi:1", pos.copy(), np.array([s, 0.0]), 3.5, 2.0)
+            o, mem = pilot_step(NEW_PARAMS, mem, np.zeros(3), np.array([0.4, 0.0, 0.0]), [ob], GOAL, 0.1 * k)
+            out.append((o.mode, o.avoidance.status, mem.escape_fast))
+            pos = pos + ob.vel_ned_mps * 0.1
+        return out
+
+    latched = statuses([0.9] * 3 + [0.5] * 3)
+    assert all(m == "colregs" and st.startswith("escape(") and f == {"mmsi:1"} for m, st, f in latched)
+    fresh = statuses([0.5] * 3)      # never over our top speed: the cone answers, no look-ahead
+    assert all(m == "colregs" and not st.startswith("escape(") and not f for m, st, f in fresh)
+    dropped = statuses([0.9] * 3 + [0.42] * 2)   # more than the hysteresis below: released
+    assert all(not st.startswith("escape(") and not f for _, st, f in dropped[3:])
 
 
 def test_that_no_safe_velocity_is_said_once_with_the_contact_and_the_reason():

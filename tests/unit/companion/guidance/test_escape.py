@@ -89,6 +89,31 @@ def test_that_without_a_clear_escape_the_largest_clearance_answers():
     assert choice.clearance_m == pytest.approx(best, abs=0.01) and choice.clearance_m < 3.0
 
 
+def test_that_without_a_clear_escape_the_escape_held_stays_within_the_slack_of_the_largest_clearance():
+    # under AIS noise near-equal max-CPA courses on either side of a contact swapped with each report
+    # (fast-4-00451): the previous answer stays while it keeps within hold_clearance_m of the largest
+    obs = [contact([-10.0, 0.0], [1.2, 0.0])]    # 2 m of separation dead astern, closing at 0.8 m/s
+    U, own_vel = np.array([0.4, 0.0]), np.array([0.4, 0.0])
+    kw = dict(env=ENV, horizon_s=50.0, clearance_m=3.0, hold_clearance_m=1.0)
+    best = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, obs, **kw)
+    assert not best.safe
+    t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+    near, far = None, None
+    for course in np.radians(np.arange(-180.0, 180.0, 1.0)):     # held answers 0.3-0.9 m and > 1.2 m worse
+        v = 0.55 * np.array([math.cos(course), math.sin(course)])
+        tr = unicycle_tracks(np.zeros(2), 0.0, 0.4, np.array([course]), np.array([0.55]), np.zeros(1), ENV, t)
+        lost = best.clearance_m - track_clearance_m(tr, t, 3.5, obs)[0]
+        if near is None and 0.3 <= lost <= 0.9:
+            near = v
+        if far is None and lost >= 1.2:
+            far = v
+    assert near is not None and far is not None
+    kept = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, obs, previous=near, **kw)
+    assert np.allclose(kept.vel_ned_mps, near) and kept.clearance_m < best.clearance_m
+    given_up = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, obs, previous=far, **kw)
+    assert np.allclose(given_up.vel_ned_mps, best.vel_ned_mps) and given_up.clearance_m == best.clearance_m
+
+
 def test_that_the_escape_held_wins_a_near_tie():
     own_pos, own_vel = np.zeros(2), np.array([0.55, 0.0])
     ob = contact([-20.0, 0.0], [1.0, 0.0])
