@@ -107,7 +107,9 @@ def run_one(spec: RunSpec) -> dict:
     try:
         scenario, text = build_scenario(spec)
         settings = from_mapping(CompanionSettings, spec.settings, source=f"settings of {spec.method}")
-        perception = None if spec.noise_seed is None else NoisyAis(campaign_noise(spec.noise_seed), settings.tracking)
+        g = settings.guidance   # a contact lost inside the COLREGs band is held, as the node holds it
+        perception = None if spec.noise_seed is None else NoisyAis(campaign_noise(spec.noise_seed), settings.tracking,
+                                                                    hold_band_m=g.d_cr_m + g.hysteresis_m)
         res = rs.run(scenario, settings, perception=perception)
         summary = rs.write_outputs(res, Path(spec.figures_dir), figures=True, recording=False) \
             if spec.figures_dir else summarize_result(res)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.obstacle import Obstacle
+from companion.obstacle import Obstacle, disc_separation_m
 from companion.tracking import Report, Tracker, TrackingSettings, cog_sog_velocity
 
 # Least 1-sigma noise declared to the tracker, so a noise-free report does not make its filter singular.
@@ -70,9 +70,13 @@ class PerceptionCounters:
 class NoisyAis:
     """AIS broadcast, per-receiver loss and latency, one Tracker per receiver."""
 
-    def __init__(self, settings: PerceptionSettings, tracking: TrackingSettings):
+    def __init__(self, settings: PerceptionSettings, tracking: TrackingSettings, hold_band_m: float | None = None):
+        """``hold_band_m``: a silent contact within this disc separation of the receiver is held up to
+        tracking.lost_hold_max_s instead of dropped at expiry_s, as the node does (companion.node.loop:
+        d_CR + hysteresis); None drops every silent contact at expiry_s."""
         self.settings = settings
         self.tracking = tracking
+        self.hold_band_m = hold_band_m
         self._rng = np.random.default_rng(settings.seed)
         self._next_tx: dict[str, float] = {}
         self._queue: dict[str, list[tuple[float, Report]]] = defaultdict(list)   # receiver -> (deliver_at, report)
@@ -148,5 +152,12 @@ class NoisyAis:
                 self._counts["delivered"] += 1
                 if self.keep_reports:
                     self.reports.append((own, t_s, report))
-        tracker.expire(t_s)
-        return tracker.obstacles_at(t_s)
+        if self.hold_band_m is None:
+            tracker.expire(t_s)
+            return tracker.obstacles_at(t_s)
+        obs = tracker.obstacles_at(t_s)
+        ship = next(sh for sh in world.ships if sh.name == own)
+        keep = {ob.ident for ob in obs if disc_separation_m(ship.eta[:2], ship.disc_radius_m, ob.pos_ned_m,
+                                                             ob.disc_radius_m) <= self.hold_band_m}
+        gone = set(tracker.expire(t_s, keep=keep))
+        return [ob for ob in obs if ob.ident not in gone] if gone else obs

@@ -102,3 +102,24 @@ def test_that_the_same_seed_gives_the_same_reports_and_another_seed_does_not():
 def test_that_bad_settings_are_refused(kw):
     with pytest.raises(ValueError):
         PerceptionSettings(**kw)
+
+
+@pytest.mark.parametrize("hold_band_m,start_m,held", [(12.0, 10.0, True), (None, 10.0, False), (12.0, 60.0, False)])
+def test_that_a_silent_contact_inside_the_band_is_held_as_the_node_holds_it(hold_band_m, start_m, held):
+    # the contact (at rest) falls silent at t = 5 s; the node (companion.node.loop) keeps one within
+    # d_CR + hysteresis of us (its disc grows with the silence: 60 m off stays out) up to lost_hold_max_s
+    # (120 s) instead of dropping it at expiry_s (30 s)
+    tracking = TrackingSettings()
+    per = NoisyAis(PerceptionSettings(interval_s=(1.0, 1.0), seed=9), tracking, hold_band_m=hold_band_m)
+    own = ShipState("own", np.zeros(3), np.zeros(3), True, 3.5, 2.0)
+    tx = ShipState("tx", np.array([start_m, 0.0, 0.0]), np.zeros(3), False, 3.5, 2.0)
+    present = {}
+    for k in range(int(round(140.0 / 0.5)) + 1):
+        t = 0.5 * k
+        ships = (own, tx) if t <= 5.0 else (own,)
+        present[t] = [ob.ident for ob in per.obstacles(WorldState(t, ships), "own", t)] == ["tx"]
+    last_report_s = max(t for t in present if t <= 5.0)
+    assert present[5.0] and present[last_report_s + tracking.expiry_s - 1.0]
+    assert present[last_report_s + tracking.expiry_s + 1.0] is held
+    assert present[last_report_s + tracking.lost_hold_max_s - 1.0] is held
+    assert not present[last_report_s + tracking.lost_hold_max_s + 1.0]
