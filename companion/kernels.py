@@ -20,6 +20,7 @@ def compile_kernels() -> float:
     """Compile (or load) every kernel the pilot step, the allocation and the vessel model call; seconds taken."""
     t0 = time.perf_counter()
     from companion.control.allocation import allocate
+    from companion.control.feedback_linearization import ControlSettings, pd_feedback_linearization
     from companion.guidance.avoidance import avoid_cones, redundant_cutoffs
     from companion.guidance.colregs import _alteration_search, _risk_screen
     from companion.obstacle import Obstacle
@@ -35,6 +36,7 @@ def compile_kernels() -> float:
     rk4_step(model, z, z, z, 0.05)
     state_derivative(model, z, z, z)
     coriolis_damping_force(model, z)
+    pd_feedback_linearization(model, z, z, z, 1.0, ControlSettings())
     rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
     for side, astern in ((1, True), (-1, False)):
         _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)

@@ -11,11 +11,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from companion.config import spec
-from companion.geometry import rotate, wrap_pi
-from companion.vessel import VesselModel, coriolis_damping_force
+from companion.vessel import VesselModel, _cd_force
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -64,27 +64,55 @@ def pd_feedback_linearization(model: VesselModel, eta: np.ndarray, nu: np.ndarra
 
     Returns (tau_sat (3,), tau_unsat (3,)): saturated at +-settings.tau_max, and before saturation.
     """
-    kp = omega_radps * omega_radps
-    kd = 2.0 * settings.zeta * omega_radps
-    psi = float(eta[2])
-    u, v, r = float(nu[0]), float(nu[1]), float(nu[2])
-    c, s = math.cos(psi), math.sin(psi)
-    e0, e1, e2 = float(eta[0] - eta_ref[0]), float(eta[1] - eta_ref[1]), wrap_pi(float(eta[2] - eta_ref[2]))
-    ed0, ed1 = rotate(u, v, psi)                  # e_dot = R nu (- eta_ref_dot)
-    ed2 = r
-    if eta_ref_dot is not None:
-        ed0, ed1, ed2 = ed0 - eta_ref_dot[0], ed1 - eta_ref_dot[1], ed2 - eta_ref_dot[2]
-    # accel_ned = eta_ref_ddot - K_d e_dot - K_p e - R_dot nu, with R_dot nu = r [-s u - c v, c u - s v, 0]
-    a0 = -kd * ed0 - kp * e0 - r * (-s * u - c * v)
-    a1 = -kd * ed1 - kp * e1 - r * (c * u - s * v)
-    a2 = -kd * ed2 - kp * e2
-    if eta_ref_ddot is not None:
-        a0, a1, a2 = a0 + eta_ref_ddot[0], a1 + eta_ref_ddot[1], a2 + eta_ref_ddot[2]
-    body = np.array([*rotate(a0, a1, -psi), a2])  # R' accel
-    tau = model.M @ body + coriolis_damping_force(model, nu)
-    if b_ned is not None:
-        tau = tau - np.array([*rotate(float(b_ned[0]), float(b_ned[1]), -psi), float(b_ned[2])])
     lim = settings.tau_max
-    t0, t1, t2 = tau.tolist()    # plain floats for the clipping (numpy scalars cost 3x)
-    return np.array([min(max(t0, -lim[0]), lim[0]), min(max(t1, -lim[1]), lim[1]),
-                     min(max(t2, -lim[2]), lim[2])]), tau
+    # compiled: the Python version of these few flops cost 5 us a call, as much as an avoidance QP
+    return _pd_fl(model.coeffs, model.M, eta, nu, eta_ref, float(omega_radps), float(settings.zeta),
+                  float(lim[0]), float(lim[1]), float(lim[2]),
+                  _ZERO3 if eta_ref_dot is None else np.asarray(eta_ref_dot, dtype=float),
+                  _ZERO3 if eta_ref_ddot is None else np.asarray(eta_ref_ddot, dtype=float),
+                  _ZERO3 if b_ned is None else np.asarray(b_ned, dtype=float))
+
+
+_ZERO3 = np.zeros(3)     # never written (writeable: a read-only array would be another compiled signature)
+
+
+@numba.njit(cache=True)
+def _pd_fl(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, eta_ref_dot, eta_ref_ddot,
+           b_ned):  # pragma: no cover (compiled)
+    """Eq. 4 for :func:`pd_feedback_linearization`: (tau_sat (3,), tau_unsat (3,)). A missing eta_ref_dot,
+    eta_ref_ddot or b_ned is zeros (x - 0.0 and x + 0.0 are x)."""
+    psi = eta[2]
+    if math.isinf(psi) or math.isinf(eta[2] - eta_ref[2]):
+        raise ValueError("math domain error")    # what math.cos and math.fmod raise there
+    kp = omega * omega
+    kd = 2.0 * zeta * omega
+    u, v, r = nu[0], nu[1], nu[2]
+    c, s = math.cos(psi), math.sin(psi)
+    e0, e1 = eta[0] - eta_ref[0], eta[1] - eta_ref[1]
+    e2 = (eta[2] - eta_ref[2] + math.pi) % (2.0 * math.pi)      # geometry.wrap_pi, (-pi, pi]
+    if e2 <= 0.0:
+        e2 += 2.0 * math.pi
+    e2 -= math.pi
+    ed0 = c * u - s * v - eta_ref_dot[0]          # e_dot = R nu - eta_ref_dot
+    ed1 = s * u + c * v - eta_ref_dot[1]
+    ed2 = r - eta_ref_dot[2]
+    # accel_ned = eta_ref_ddot - K_d e_dot - K_p e - R_dot nu, with R_dot nu = r [-s u - c v, c u - s v, 0]
+    a0 = -kd * ed0 - kp * e0 - r * (-s * u - c * v) + eta_ref_ddot[0]
+    a1 = -kd * ed1 - kp * e1 - r * (c * u - s * v) + eta_ref_ddot[1]
+    a2 = -kd * ed2 - kp * e2 + eta_ref_ddot[2]
+    cm, sm = math.cos(-psi), math.sin(-psi)
+    body = np.empty(3)                             # R' accel
+    body[0], body[1], body[2] = cm * a0 - sm * a1, sm * a0 + cm * a1, a2
+    d0, d1, d2 = _cd_force(coeffs, u, v, r)
+    tau = np.dot(M, body)                          # the BLAS product numpy's M @ body is (same rounding)
+    tau[0] += d0
+    tau[1] += d1
+    tau[2] += d2
+    tau[0] -= cm * b_ned[0] - sm * b_ned[1]
+    tau[1] -= sm * b_ned[0] + cm * b_ned[1]
+    tau[2] -= b_ned[2]
+    sat = np.empty(3)
+    sat[0] = min(max(tau[0], -lim0), lim0)
+    sat[1] = min(max(tau[1], -lim1), lim1)
+    sat[2] = min(max(tau[2], -lim2), lim2)
+    return sat, tau

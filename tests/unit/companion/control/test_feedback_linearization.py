@@ -81,3 +81,36 @@ def test_that_a_near_via_point_holds_the_heading():
     assert ref[2] == 0.7
     ref = via_point(eta, np.array([0.0, -0.3]), 0.5, 0.02)
     assert ref[2] == pytest.approx(-math.pi / 2)
+
+
+def test_that_the_force_is_eq_4_in_matrix_form_with_the_reference_derivatives_and_disturbance():
+    # tau = -R' b + C(nu) nu + D(nu) nu + M R' (eta_ref_ddot - K_d e_dot - K_p e - R_dot nu), e_dot = R nu - eta_ref_dot,
+    # built from the vessel's own C and D matrices and a 3x3 R(psi): independent of the compiled kernel's flops
+    from companion.vessel import coriolis_matrix, damping_matrix
+    rng = np.random.default_rng(5)
+    h = load_vessel("cybership2").hydrodynamics
+    for _ in range(50):
+        eta, nu = rng.normal(0, 2, 3), rng.normal(0, 0.3, 3)
+        ref, rdot, rddot, b = eta + rng.normal(0, 1, 3), rng.normal(0, 0.2, 3), rng.normal(0, 0.1, 3), rng.normal(0, 0.5, 3)
+        w, zeta = rng.uniform(0.3, 5.0), rng.uniform(0.5, 1.5)
+        s = ControlSettings(zeta=zeta, tau_max=(1e9, 1e9, 1e9))
+        c, sn, r = math.cos(eta[2]), math.sin(eta[2]), nu[2]
+        R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+        R_dot = r * np.array([[-sn, -c, 0.0], [c, -sn, 0.0], [0.0, 0.0, 0.0]])
+        e = eta - ref
+        e[2] = math.remainder(e[2], 2 * math.pi)
+        e_dot = R @ nu - rdot
+        expected = (-R.T @ b + coriolis_matrix(h, nu) @ nu + damping_matrix(h, nu) @ nu
+                    + MODEL.M @ R.T @ (rddot - 2 * zeta * w * e_dot - w * w * e - R_dot @ nu))
+        tau, raw = pd_feedback_linearization(MODEL, eta, nu, ref, w, s, eta_ref_dot=rdot, eta_ref_ddot=rddot, b_ned=b)
+        np.testing.assert_allclose(raw, expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(tau, raw)
+        tau0, _ = pd_feedback_linearization(MODEL, eta, nu, ref, w, s)   # the same without them
+        expected0 = (coriolis_matrix(h, nu) @ nu + damping_matrix(h, nu) @ nu
+                     + MODEL.M @ R.T @ (-2 * zeta * w * (R @ nu) - w * w * e - R_dot @ nu))
+        np.testing.assert_allclose(tau0, expected0, rtol=1e-12, atol=1e-12)
+
+
+def test_that_an_infinite_heading_is_the_same_error_as_before():
+    with pytest.raises(ValueError):
+        pd_feedback_linearization(MODEL, np.array([0.0, 0.0, math.inf]), np.zeros(3), np.zeros(3), 1.0, ControlSettings())
