@@ -22,7 +22,7 @@ def compile_kernels() -> float:
     from companion.control.allocation import allocate
     from companion.control.feedback_linearization import ControlSettings, pd_feedback_linearization
     from companion.guidance.avoidance import avoid_cones, redundant_cutoffs
-    from companion.guidance.colregs import _alteration_search, _risk_screen
+    from companion.guidance.colregs import _alteration_search, _manoeuvre_turn, _risk_screen
     from companion.obstacle import Obstacle
     from companion.pilot import _least_ttc
     from companion.qp import solve_qp
@@ -42,6 +42,8 @@ def compile_kernels() -> float:
         _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)
     P, V, R = np.ones((2, 2)), np.zeros((2, 2)), np.ones(2)
     _risk_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 60.0, 3.0, 0.05)
+    _manoeuvre_turn(0.3, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, P, V, R, np.ones(2, dtype=np.int64), 1.0, True, 0.26, 1.0,
+                     0.09, 8, 60.0, 3.0, 6)
     _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
     redundant_cutoffs(np.zeros(2), np.zeros(2), 1.0, [], radial=frozenset(), horizon_s=25.0, margin_m=1.0,
                       max_speed_mps=0.5, stacked=(P, V, R))

@@ -174,7 +174,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         # toggling the bias each step (a cooperating pair eroded 0.35 m of separation that way, fast-3-00851)
         U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, risk_vel, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
-                                     slacken_for_port_crossers=g.method == "velocity_obstacle")
+                                     slacken_for_port_crossers=g.method == "velocity_obstacle", stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
     return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked)
 

@@ -470,7 +470,7 @@ def _past(own_pos: np.ndarray, own_vel_ned_mps: np.ndarray, ob: Obstacle) -> boo
 def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
               own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle],
               roles: Mapping[str, Role], *, own_disc_radius_m: float = 0.0,
-              slacken_for_port_crossers: bool = False) -> np.ndarray:
+              slacken_for_port_crossers: bool = False, stacked=None) -> np.ndarray:
     """U' (2,): desired_vel rotated for the rules, same speed (the cap of U is kept).
 
     ``slacken_for_port_crossers`` (the velocity-obstacle method): a stand-on vessel acting under
@@ -483,11 +483,28 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
     A contact whose closest approach is already past (range not closing at a real relative
     speed) asks for nothing, even while its role is still held: otherwise a vessel abeam at a
     steady range keeps own turned away for as long as the range does not open.
+    ``stacked``: (pos (k, 2), vel (k, 2), disc radius (k,)) of the obstacles if the caller has them; the
+    loop below then runs compiled (:func:`_manoeuvre_turn`, the same operations; a tie goes back to it).
     """
     desired = np.asarray(desired_vel_ned_mps, float)
     if not settings.enabled or math.hypot(desired[0], desired[1]) < 1e-9:
         return desired.copy()
     own_pos = np.asarray(own_pos_ned_m, float)
+    if stacked is not None and COMPILED_MANOEUVRE:
+        codes = np.array([_MANOEUVRE_CODE.get(roles.get(ob.ident, "none"), 0) for ob in obstacles], dtype=np.int64)
+        if not codes.any():
+            return desired.copy()
+        lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
+        step = math.radians(settings.alteration_step_deg)
+        P, V, R = stacked
+        turned, status = _manoeuvre_turn(
+            float(desired[0]), float(desired[1]), float(own_pos[0]), float(own_pos[1]), float(own_vel_ned_mps[0]),
+            float(own_vel_ned_mps[1]), float(own_heading_rad), P, V, R, codes, float(own_disc_radius_m),
+            bool(slacken_for_port_crossers), lo, hi, step, int(math.floor((hi - lo) / step + 1e-9)),
+            float(settings.risk_tcpa_s), float(settings.risk_clearance_m), _REFINE_ITERATIONS)
+        if status >= 0:
+            return turned
+        # a tie (a hypot or CPA clearance on its threshold to 1e-9) or a non-finite input: the loop decides
     requests = []
     for ob in obstacles:
         role = roles.get(ob.ident, "none")
@@ -514,3 +531,75 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
     starboard = [a for a in requests if a > 0.0]
     angle = max(starboard) if starboard else min(requests)
     return rotate_starboard(desired, angle)
+
+
+COMPILED_MANOEUVRE = True   # manoeuvre with stacked obstacles: its loop compiled (_manoeuvre_turn)
+_MANOEUVRE_CODE = {"give_way": 1, "overtaking": 2, "head_on": 3, "stand_on_acting": 4}
+_HYPOT_TIE = 1e-12          # m/s: numba's hypot and CPython's differ by 1 ulp in ~0.5 % of calls
+
+
+@numba.njit(cache=True)
+def _manoeuvre_turn(dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, codes, own_R, slacken, lo, hi, step,
+                     n, risk_tcpa_s, risk_clearance_m, refine):  # pragma: no cover (compiled)
+    """The request loop of :func:`manoeuvre` (_past, the rules' alterations, the choice among the requests),
+    its operations in its order, over stacked obstacles with role codes (_MANOEUVRE_CODE, 0: none).
+    Returns (U' (2,), status): 1 U turned by the chosen angle (rotate_starboard), 0 no request (U' = U),
+    -1 undecided (a hypot within _HYPOT_TIE of its threshold, an alteration search tie, a non-finite
+    input): the caller runs the Python loop."""
+    out = np.empty(2)
+    out[0], out[1] = dx, dy
+    if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(own_n) and math.isfinite(own_e)
+            and math.isfinite(own_vn) and math.isfinite(own_ve) and math.isfinite(heading)):
+        return out, -1
+    have_stbd, best_stbd, least, count = False, 0.0, 0.0, 0
+    for i in range(P.shape[0]):
+        code = codes[i]
+        if code == 0:
+            continue
+        if not (math.isfinite(P[i, 0]) and math.isfinite(P[i, 1]) and math.isfinite(V[i, 0])
+                and math.isfinite(V[i, 1]) and math.isfinite(R[i])):
+            return out, -1
+        # _past
+        rel_n, rel_e = V[i, 0] - own_vn, V[i, 1] - own_ve
+        h = math.hypot(rel_n, rel_e)
+        if abs(h - _PAST_RELATIVE_SPEED_MPS) <= _HYPOT_TIE:
+            return out, -1
+        if h < _PAST_RELATIVE_SPEED_MPS:
+            own_speed = math.hypot(own_vn, own_ve)
+            if abs(own_speed - _RUNNING_SPEED_MPS) <= _HYPOT_TIE:
+                return out, -1
+            past = own_speed > _RUNNING_SPEED_MPS
+        else:
+            rx, ry = P[i, 0] - own_n, P[i, 1] - own_e          # cpa's tcpa
+            vv = rel_n * rel_n + rel_e * rel_e
+            tcpa = 0.0 if vv < 1e-12 else -(rx * rel_n + ry * rel_e) / vv
+            past = tcpa <= 0.0
+        if past:
+            continue
+        radii = own_R + R[i]
+        side, astern = 1, code == 1
+        bearing = 0.0
+        if code == 2 or code == 4:
+            b = (math.atan2(P[i, 1] - own_e, P[i, 0] - own_n) - heading + math.pi) % (2.0 * math.pi)  # wrap_pi
+            if b <= 0.0:
+                b += 2.0 * math.pi
+            bearing = b - math.pi
+            if code == 2 and bearing > 0.0:
+                side = -1
+        a, decided = _alteration_search(dx, dy, own_n, own_e, P[i, 0], P[i, 1], V[i, 0], V[i, 1], radii, side,
+                                        astern, lo, hi, step, n, risk_tcpa_s, risk_clearance_m, refine)
+        if not decided:
+            return out, -1
+        if code == 4 and slacken and abs(a) >= hi - 1e-9 and bearing < 0.0:
+            a = lo
+        if a > 0.0 and (not have_stbd or a > best_stbd):
+            have_stbd, best_stbd = True, a
+        if count == 0 or a < least:
+            least = a
+        count += 1
+    if count == 0:
+        return out, 0
+    angle = best_stbd if have_stbd else least
+    co, si = math.cos(angle), math.sin(angle)       # geometry.rotate
+    out[0], out[1] = co * dx - si * dy, si * dx + co * dy
+    return out, 1
