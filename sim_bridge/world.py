@@ -73,10 +73,13 @@ def models_for(scenario: Scenario) -> dict[str, VesselModel]:
 
 
 def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: Mapping[str, np.ndarray],
-               dt_s: float, b_ned: Mapping[str, np.ndarray] | None = None) -> WorldState:
-    """Advance every vessel by ``dt_s``; ``tau_body[name]`` (3,) for each controlled vessel (zero if absent).
+               dt_s: float, b_ned: Mapping[str, np.ndarray] | None = None, *, substeps: int = 1) -> WorldState:
+    """Advance every vessel by ``dt_s``, ``substeps`` times (tau and b held); ``tau_body[name]`` (3,) for each
+    controlled vessel (zero if absent).
 
-    All controlled vessels take one compiled RK4 call together (companion.vessel.rk4_many).
+    All controlled vessels take one compiled RK4 call together (companion.vessel.rk4_many). ``substeps``
+    n gives the same numbers as n calls in a row (the same operations in the same order), for less
+    Python per step.
     """
     ships = list(state.ships)
     ctrl = [i for i, s in enumerate(ships) if s.controlled]
@@ -84,10 +87,11 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
         zero = np.zeros(3)
         names = [ships[i].name for i in ctrl]
         coeffs, M_inv = _stacked(models, names)
-        eta, nu = rk4_many(coeffs, M_inv, np.array([ships[i].eta for i in ctrl]), np.array([ships[i].nu for i in ctrl]),
-                           np.array([tau_body.get(n, zero) for n in names], dtype=float),
-                           np.array([zero if b_ned is None else b_ned.get(n, zero) for n in names], dtype=float),
-                           float(dt_s))
+        eta, nu = np.array([ships[i].eta for i in ctrl]), np.array([ships[i].nu for i in ctrl])
+        tau = np.array([tau_body.get(n, zero) for n in names], dtype=float)
+        b = np.array([zero if b_ned is None else b_ned.get(n, zero) for n in names], dtype=float)
+        for _ in range(substeps):
+            eta, nu = rk4_many(coeffs, M_inv, eta, nu, tau, b, float(dt_s))
         for j, i in enumerate(ctrl):
             s = ships[i]
             ships[i] = ShipState(s.name, eta[j], nu[j], s.controlled, s.disc_radius_m, s.hull_radius_m)
@@ -95,10 +99,14 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
         if not s.controlled:
             vn, ve = rotate(float(s.nu[0]), float(s.nu[1]), float(s.eta[2]))   # = s.vel_ned_mps
             eta = s.eta.copy()
-            eta[0] += vn * dt_s
-            eta[1] += ve * dt_s
+            for _ in range(substeps):
+                eta[0] += vn * dt_s
+                eta[1] += ve * dt_s
             ships[i] = ShipState(s.name, eta, s.nu, s.controlled, s.disc_radius_m, s.hull_radius_m)
-    return WorldState(state.t_s + dt_s, tuple(ships))
+    t_s = state.t_s
+    for _ in range(substeps):
+        t_s += dt_s
+    return WorldState(t_s, tuple(ships))
 
 
 _STACKS: dict[tuple[str, ...], tuple[tuple[VesselModel, ...], np.ndarray, np.ndarray]] = {}
@@ -117,9 +125,11 @@ def _stacked(models: Mapping[str, VesselModel], names: list[str]) -> tuple[np.nd
 
 
 def step_world_previous(models: Mapping[str, VesselModel], state: WorldState, tau_body: Mapping[str, np.ndarray],
-                        dt_s: float, b_ned: Mapping[str, np.ndarray] | None = None) -> WorldState:
+                        dt_s: float, b_ned: Mapping[str, np.ndarray] | None = None, *, substeps: int = 1) -> WorldState:
     """:func:`step_world` one vessel at a time, as the previous code did: for tools.bench's side-by-side
     figures and the test that the two agree."""
+    for _ in range(substeps - 1):
+        state = step_world_previous(models, state, tau_body, dt_s, b_ned)
     ships = []
     zero = np.zeros(3)
     for s in state.ships:

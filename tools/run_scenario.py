@@ -109,14 +109,14 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     t0 = time.perf_counter()
     for k in range(n_steps + 1):
         t = world.t_s
-        for s in world.ships:
+        everyone = obstacles_for(world, None) if perception is None else None
+        for i, s in enumerate(world.ships):
             res.eta[s.name].append(s.eta.copy())
-            res.vel_ned[s.name].append(s.vel_ned_mps)
+            res.vel_ned[s.name].append(s.vel_ned_mps if everyone is None else everyone[i].vel_ned_mps)  # the same
         res.t_s.append(t)
         if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
             break
         if perception is None:   # every ship as an obstacle once per step, each vessel's list without itself
-            everyone = obstacles_for(world, None)
             seen = {name: [ob for ob in everyone if ob.ident != name] for name in params}
         else:
             seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
@@ -146,9 +146,12 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
                 res.arrival_time_s[name] = t
         if all_arrived_at is None and len(res.arrival_time_s) == len(params):
             all_arrived_at = t
-        for _ in range(PHYSICS_SUBSTEPS):
-            world = step_world(models, world, taus, dt_phys)
-            world, res.aground = ground_ships(world, zones, res.aground)
+        if zones:
+            for _ in range(PHYSICS_SUBSTEPS):
+                world = step_world(models, world, taus, dt_phys)
+                world, res.aground = ground_ships(world, zones, res.aground)
+        else:   # nothing to run aground on: the substeps in one call (the same numbers as one call each)
+            world = step_world(models, world, taus, dt_phys, substeps=PHYSICS_SUBSTEPS)
         if progress is not None and k % 50 == 0:
             progress(t)
     res.wall_s = time.perf_counter() - t0

@@ -197,8 +197,8 @@ class Allocator:
         prev = np.asarray(azimuth_prev_rad, dtype=float)
         if tau.shape != (3,) or prev.shape != (self.p,):
             raise ValueError(f"tau_body must be (3,) and azimuth_prev_rad ({self.p},), got {tau.shape} and {prev.shape}")
-        force, azimuth, achieved, ok, iterations = _allocate_packed(tau, prev, *self._packed)
-        return AllocationResult(force, azimuth, achieved, tau - achieved, "optimal" if ok else "failed",
+        force, azimuth, achieved, residual, ok, iterations = _allocate_packed(tau, prev, *self._packed)
+        return AllocationResult(force, azimuth, achieved, residual, "optimal" if ok else "failed",
                                 iterations, (time.perf_counter() - t0) * 1e6)
 
 
@@ -412,11 +412,14 @@ def _ascend(lam, tau, signs, lo, hi, B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_l
 
 @numba.njit(cache=True)
 def _allocate_packed(tau, prev, idx, flat, r, m):  # pragma: no cover (compiled)
-    """_allocate with its constants unpacked from Allocator._packed (views, same values)."""
+    """_allocate with its constants unpacked from Allocator._packed (views, same values), and the residual
+    tau - achieved: (force, azimuth, achieved, residual, ok, Newton steps)."""
     (az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all, B, w_az, f_pos, f_neg,
      kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound) = _unpack(idx, flat, r, m)
-    return _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all,
-                     B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound)
+    force, azimuth, achieved, ok, steps = _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv,
+                                                    T0t_pinv, lo_all, hi_all, w_all, B, w_az, f_pos, f_neg, kappa, t,
+                                                    w_fx, fx_lo, fx_hi, inv_2w, cost_bound)
+    return force, azimuth, achieved, tau - achieved, ok, steps
 
 
 @numba.njit(cache=True)

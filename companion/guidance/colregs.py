@@ -491,16 +491,17 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
         return desired.copy()
     own_pos = np.asarray(own_pos_ned_m, float)
     if stacked is not None and COMPILED_MANOEUVRE:
-        codes = np.array([_MANOEUVRE_CODE.get(roles.get(ob.ident, "none"), 0) for ob in obstacles], dtype=np.int64)
-        if not codes.any():
+        codes = [_MANOEUVRE_CODE.get(roles.get(ob.ident, "none"), 0) for ob in obstacles]
+        if not any(codes):
             return desired.copy()
         lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
         step = math.radians(settings.alteration_step_deg)
         P, V, R = stacked
         turned, status = _manoeuvre_turn(
             float(desired[0]), float(desired[1]), float(own_pos[0]), float(own_pos[1]), float(own_vel_ned_mps[0]),
-            float(own_vel_ned_mps[1]), float(own_heading_rad), P, V, R, codes, float(own_disc_radius_m),
-            bool(slacken_for_port_crossers), lo, hi, step, int(math.floor((hi - lo) / step + 1e-9)),
+            float(own_vel_ned_mps[1]), float(own_heading_rad), P, V, R, np.array(codes, dtype=np.int64),
+            float(own_disc_radius_m), bool(slacken_for_port_crossers), lo, hi, step,
+            int(math.floor((hi - lo) / step + 1e-9)),
             float(settings.risk_tcpa_s), float(settings.risk_clearance_m), _REFINE_ITERATIONS)
         if status >= 0:
             return turned

@@ -36,3 +36,23 @@ def test_that_one_step_is_the_single_vessel_rk4_and_the_input_is_not_mutated():
     np.testing.assert_array_equal(w1.ship(name).nu, nu)
     for s, e in zip(w0.ships, etas):
         np.testing.assert_array_equal(s.eta, e)
+
+
+def test_that_substeps_give_the_same_world_as_that_many_calls_in_a_row():
+    sc = load_scenario("config/scenarios/paper_case2.toml")
+    models = models_for(sc)
+    rng = np.random.default_rng(1)
+    a = b = c = initial_world(sc)
+    for _ in range(20):
+        tau = {s.name: rng.uniform(-2, 2, 3) for s in a.ships if s.controlled}
+        wind = {s.name: rng.uniform(-0.2, 0.2, 3) for s in a.ships if s.controlled}
+        a = step_world(models, a, tau, 0.05, wind, substeps=3)
+        c = step_world_previous(models, c, tau, 0.05, wind, substeps=3)
+        for _ in range(3):
+            b = step_world(models, b, tau, 0.05, wind)
+        for sa, sb in zip(a.ships, b.ships):   # bit for bit, controlled and traffic
+            np.testing.assert_array_equal(sa.eta, sb.eta)
+            np.testing.assert_array_equal(sa.nu, sb.nu)
+        assert a.t_s == b.t_s == c.t_s
+    for sa, sc_ in zip(a.ships, c.ships):
+        np.testing.assert_allclose(sa.eta, sc_.eta, atol=1e-12)
