@@ -212,11 +212,12 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
 
 
 def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, stacked) -> float:
-    """min over obstacles (stacked arrays) and own velocities of risk.time_to_contact_s (compiled, same operations)."""
+    """min over obstacles (stacked arrays) and own velocities (2,) of risk.time_to_contact_s (compiled, same operations)."""
     P, Vj, Rj = stacked
-    (v1n, v1e), (v2n, v2e) = own_vels
-    return _least_ttc(P, Vj, Rj, float(params.disc_radius_m), float(pos[0]), float(pos[1]), float(v1n), float(v1e),
-                      float(v2n), float(v2e))
+    asf = np.asarray
+    (v1n, v1e), (v2n, v2e) = asf(own_vels[0], float).tolist(), asf(own_vels[1], float).tolist()   # plain floats
+    pn, pe = asf(pos, float).tolist()
+    return _least_ttc(P, Vj, Rj, float(params.disc_radius_m), pn, pe, v1n, v1e, v2n, v2e)
 
 
 @numba.njit(cache=True)

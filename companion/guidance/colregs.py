@@ -150,7 +150,12 @@ def rule_7_risk_of_collision(settings: ColregsSettings, own_pos_ned_m: np.ndarra
                              other_pos_ned_m: np.ndarray, other_vel_ned_mps: np.ndarray, radii_sum_m: float) -> bool:
     """Rule 7: risk exists if the CPA comes within risk_tcpa_s with disc clearance below risk_clearance_m."""
     dcpa, tcpa = cpa(own_pos_ned_m, own_vel_ned_mps, other_pos_ned_m, other_vel_ned_mps)
-    return 0.0 < tcpa <= settings.risk_tcpa_s and dcpa - radii_sum_m < settings.risk_clearance_m
+    return _rule_7_at_cpa(settings, dcpa, tcpa, radii_sum_m)
+
+
+def _rule_7_at_cpa(settings: ColregsSettings, dcpa_m: float, tcpa_s: float, radii_sum_m: float) -> bool:
+    """Rule 7's test on a CPA already computed (:func:`cpa`'s dcpa_m, tcpa_s)."""
+    return 0.0 < tcpa_s <= settings.risk_tcpa_s and dcpa_m - radii_sum_m < settings.risk_clearance_m
 
 
 def rule_13_overtaking(settings: ColregsSettings, own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray,
@@ -394,7 +399,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
             continue  # past and clear: released
         if prior is None:
-            if not rule_7_risk_of_collision(settings, own_pos, own_vel, ob.pos_ned_m, ob.vel_ned_mps, radii):
+            if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
                 continue
             prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
         if prior.role in ("stand_on", "overtaken") and not prior.acting:
