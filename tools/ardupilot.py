@@ -109,6 +109,7 @@ class Gcs:
         self._last_hb = 0.0
         self.clock_ms: int | None = None          # newest SYSTEM_TIME.time_boot_ms (see request_clock)
         self.companion_lag_s: list[float] = []    # autopilot clock minus the companion's COLAV_SEP stamp
+        self.companion_seen = False               # a HEARTBEAT of the companion, routed here by ArduPilot
 
     def poll(self, timeout_s: float = 0.0) -> None:
         """Read what has arrived; heartbeat once a second."""
@@ -126,6 +127,8 @@ class Gcs:
         if t == "HEARTBEAT" and msg.get_srcSystem() == self.ts and msg.get_srcComponent() == 1:
             self.mode = msg.custom_mode
             self.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "HEARTBEAT" and msg.get_srcComponent() == mavutil.mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE:
+            self.companion_seen = True   # its link is up: it compiled its kernels and connected (companion.kernels)
         elif t == "EKF_STATUS_REPORT":
             self.ekf_flags = msg.flags
         elif t == "STATUSTEXT":

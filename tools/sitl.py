@@ -557,6 +557,9 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.wait("EKF ready", lambda g=g: (g.ekf_flags & ap.EKF_READY) == ap.EKF_READY
                    and not g.ekf_flags & ap.EKF_CONST_POS, ARDUPILOT_SETUP_S)
+        if companions:   # a companion still compiling its kernels (tens of s on a fresh copy) would miss the start
+            for g in gcs:
+                g.wait("companion HEARTBEAT", lambda g=g: g.companion_seen, ARDUPILOT_SETUP_S)
         for g in gcs:
             g.arm()
         for g in gcs:

@@ -20,6 +20,9 @@ from companion.pwm import value_to_pwm
 # SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position (bits 0-2), acceleration (6-8), yaw
 # (10) and yaw rate (11); use velocity. ArduRover turns to atan2(vy, vx) at speed |v| (docs/ardupilot.md).
 TYPE_MASK_VELOCITY_ONLY = 3527
+# SET_POSITION_TARGET_GLOBAL_INT type_mask: ignore velocity (bits 3-5), acceleration, yaw and yaw rate; use
+# the position. ArduRover's GUIDED then navigates to it as to a mission waypoint (AR_WPNav, WP_RADIUS).
+TYPE_MASK_POSITION_ONLY = 3576
 RC_IGNORE = 65535            # UINT16_MAX: leave this channel alone
 RC_RELEASE = 0               # hand the channel back to the RC receiver
 RC_CHANNELS = 18
@@ -44,6 +47,17 @@ def velocity_target(mav, target_system: int, target_component: int, time_boot_ms
     return mav.set_position_target_local_ned_encode(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, mavlink.MAV_FRAME_LOCAL_NED,
         TYPE_MASK_VELOCITY_ONLY, 0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def position_target(mav, target_system: int, target_component: int, time_boot_ms: int,
+                    lat_deg: float, lon_deg: float):
+    """SET_POSITION_TARGET_GLOBAL_INT with the position only (type_mask 3576), frame GLOBAL_RELATIVE_ALT_INT."""
+    if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0):
+        raise ValueError(f"position target must be a finite latitude, longitude, got {lat_deg!r}, {lon_deg!r}")
+    return mav.set_position_target_global_int_encode(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, target_component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        TYPE_MASK_POSITION_ONLY, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), 0.0,
+        0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def rc_channels(actuators: Sequence[Actuator], pwm_table: Sequence[PwmChannel], force_n: np.ndarray,

@@ -31,6 +31,10 @@ class LinkSettings:
                                     "is final")
     reopen_separation_m: float = spec(1.5, unit="m", lo=0.0, hi=1000.0,
                                       doc="with reopen_goal_m: a contact's disc separation this small reopens the goal")
+    final_approach_m: float = spec(0.0, unit="m", lo=0.0, hi=1000.0,
+                                   doc="guided output: in GUIDED with the goal this close and the pilot's velocity "
+                                       "its desired one, send the goal as a position target (the autopilot's own "
+                                       "waypoint arrival; companion/node/takeover.final_approach); 0: velocity only")
     command_retry_s: float = spec(1.0, unit="s", lo=0.1, hi=30.0,
                                   doc="mode, arm and mission requests are repeated this often until they take")
     signing_key_file: str | None = spec(None, doc="MAVLink 2 signing key file (chmod 600): sign all sent, refuse "

@@ -40,7 +40,7 @@ from companion.node.own_ship import OwnShip
 from companion.node.position_watch import PositionWatch
 from companion.node.static_world import StaticWorld
 from companion.node.watchdog import LinkWatchdog
-from companion.geometry import body_to_ned
+from companion.geometry import body_to_ned, wrap_pi
 from companion.guided_turn import GuidedTurn
 from companion.obstacle import disc_separation_m
 from companion.pilot import PilotMemory, PilotOutput, PilotParams, pilot_step
@@ -80,6 +80,9 @@ class Node:
         self.watchdog = LinkWatchdog(self.ls.heartbeat_timeout_s, options.target_system)
         self.output = Output(link, self.ls.command_retry_s, clock)
         self.guided_turn = GuidedTurn(settings.guided_turn)   # targets far off the bow asked in steps
+        self.approach = False              # [link] final_approach_m: the goal is the autopilot's position target
+        self._approach_sent_at = -float("inf")   # wall clock of the last position target sent
+        self._approach_confirmed = False   # the autopilot reported it (POSITION_TARGET_GLOBAL_INT in GUIDED)
         self.position = PositionWatch(self.ls.position_timeout_s)
         self.position_problem: str | None = None    # why commanding is held (own position not usable)
         self._position_was_ok = False
@@ -99,6 +102,7 @@ class Node:
             "GPS_RAW_INT": lambda m: self.position.on_gps_raw(m.fix_type, self.clock()),
             "EKF_STATUS_REPORT": lambda m: self.position.on_ekf_status(m.flags, self.clock()),
             "SYSTEM_TIME": self._on_system_time, "PARAM_VALUE": self._on_param_value,
+            "POSITION_TARGET_GLOBAL_INT": self._on_position_target,
         }, self._on_peer, count=self.stats.count, log=self.log)
 
     # -- views of the pieces' state ------------------------------------------------------------
@@ -273,6 +277,14 @@ class Node:
         if self.memory.mode == "arrived":
             self.memory = PilotMemory()   # a new leg: the pilot's "arrived" is final per goal
 
+    def _on_position_target(self, msg) -> None:
+        """ArduRover reports the destination it navigates to; in GUIDED, our final approach's goal confirms it."""
+        if not self.approach or self.autopilot is None or self.autopilot.custom_mode != takeover.GUIDED:
+            return
+        goal = self.mission.goal_latlon_deg(self.options.goal_latlon_deg)
+        if goal is not None and abs(msg.lat_int - round(goal[0] * 1e7)) <= 2 and abs(msg.lon_int - round(goal[1] * 1e7)) <= 2:
+            self._approach_confirmed = True
+
     def _on_mission_count(self, msg) -> None:
         if int(getattr(msg, "mission_type", 0)) == mavlink.MAV_MISSION_TYPE_FENCE:
             self.static.on_count(int(msg.count))
@@ -344,7 +356,7 @@ class Node:
             self.log(f"pilot step works again after {self.stats.counters['pilot_error']} errors in all")
         self.last_output = out
         if self.link_ok:
-            self._command(out, eta, nu, [*obstacles, *shore])
+            self._command(out, eta, nu, [*obstacles, *shore], at_goal=bool(np.allclose(waypoint, goal)), goal=goal)
         self.stats.add_cycle(t_s, (time.perf_counter() - wall0) * 1e6)
         self.stats.record_step(out, previous, t_s)
         if out.mode != previous:
@@ -421,7 +433,8 @@ class Node:
         if self.recorder is not None:
             self.recorder.log_event(t_s, "WARN" if out.mode == "emergency" else "INFO", text, kind="mode")
 
-    def _command(self, out: PilotOutput, eta: np.ndarray, nu: np.ndarray, obstacles: Sequence) -> None:
+    def _command(self, out: PilotOutput, eta: np.ndarray, nu: np.ndarray, obstacles: Sequence, *,
+                 at_goal: bool = False, goal: np.ndarray | None = None) -> None:
         mav, ts, mode = self.link.mav, self.target_system, self.autopilot.custom_mode
         if self.operator_mode is not None:
             if mode not in takeover.TAKEOVER_MODES:
@@ -435,6 +448,8 @@ class Node:
             self.resume_mode = decision.resume_mode
         if decision.refused:
             self.stats.count("no_takeover_in_operator_mode")
+        if not decision.command or decision.set_mode is not None:
+            self._end_approach(out)
         if decision.set_mode is not None:
             target_mode = decision.set_mode
             self.output.request("mode", lambda: encode.set_mode(mav, ts, target_mode))
@@ -447,8 +462,43 @@ class Node:
             chans = encode.rc_channels(self.vessel.actuator, self.vessel.pwm, alloc.force_n, alloc.azimuth_rad)
             self.output.command(encode.rc_override(mav, ts, 1, chans))
         else:
+            if at_goal and goal is not None and self._final_approach(out, eta, goal):
+                return
             vel = np.zeros(2) if out.mode == "arrived" else self._guided_velocity(out, eta, nu, obstacles)
             self.output.command(encode.velocity_target(mav, ts, 1, int(self.t_s * 1000), vel))
+
+    def _final_approach(self, out: PilotOutput, eta: np.ndarray, goal: np.ndarray) -> bool:
+        """[link] final_approach_m (takeover.final_approach): True while the goal is the autopilot's position
+        target, sent once (again each command_retry_s until the autopilot reports it); False: send velocity."""
+        in_guided = self.autopilot.custom_mode == takeover.GUIDED
+        to_goal = goal - eta[:2]
+        dist = float(np.hypot(*to_goal))
+        offset = wrap_pi(float(np.arctan2(to_goal[1], to_goal[0])) - float(eta[2]))
+        gap = float(np.hypot(*(out.chosen_vel_ned_mps - out.desired_vel_ned_mps)))
+        on = in_guided and takeover.final_approach(self.approach, out.mode, self.ls.final_approach_m, dist, offset, gap)
+        if not on:
+            self._end_approach(out)
+            return False
+        if not self.approach:
+            self.approach, self._approach_confirmed = True, False
+            self._approach_sent_at = -float("inf")
+            self.stats.count("final_approaches")
+            text = f"COLAV final approach: goal {dist:.1f} m ahead as the autopilot's waypoint"
+            self.log(text)
+            if self.recorder is not None:
+                self.recorder.log_event(self.t_s, "INFO", text, kind="colav")
+        latlon = self.mission.goal_latlon_deg(self.options.goal_latlon_deg)
+        now = self.clock()
+        if latlon is not None and not self._approach_confirmed and now - self._approach_sent_at >= self.ls.command_retry_s:
+            self._approach_sent_at = now
+            self.output.command(encode.position_target(self.link.mav, self.target_system, 1, int(self.t_s * 1000),
+                                                       *latlon))
+        return True
+
+    def _end_approach(self, out: PilotOutput) -> None:
+        if self.approach:
+            self.approach = False
+            self.log(f"COLAV final approach ended ({out.mode}): velocity targets again")
 
     def _guided_velocity(self, out: PilotOutput, eta: np.ndarray, nu: np.ndarray, obstacles: Sequence) -> np.ndarray:
         """The pilot's velocity, or with [guided_turn] the step toward it the autopilot can turn to."""

@@ -59,3 +59,27 @@ def operator_took_over(old_mode: int, new_mode: int, commanding: bool) -> bool:
     """An autopilot mode change that hands the helm to the operator: out of GUIDED, which the node
     was commanding in, to a mode it does not take over from."""
     return commanding and old_mode == GUIDED and new_mode not in TAKEOVER_MODES
+
+
+FINAL_APPROACH_VEL_TOL_MPS = 0.01   # the pilot's velocity counts as its desired one within this
+FINAL_APPROACH_MAX_OFFSET_RAD = 1.5707963267948966   # entered with the goal within 90 deg of the bow
+FINAL_APPROACH_HYSTERESIS_M = 1.0   # left this far beyond final_approach_m
+
+
+def final_approach(active: bool, pilot_mode: str, radius_m: float, goal_distance_m: float, goal_offset_rad: float,
+                   vel_gap_mps: float) -> bool:
+    """[link] final_approach_m (guided output, in GUIDED): whether the goal is sent as a position target.
+
+    The last metres to the goal are the autopilot's own waypoint navigation when nothing constrains the pilot:
+    in the COLREGs band (a contact near the goal, e.g. a vessel parked beside it, keeps the boat in GUIDED all
+    the way) with the pilot's velocity its desired one (``vel_gap_mps`` = |V - U'|: no contact's constraint is
+    active and no rule biases U), the goal within ``radius_m`` and, to enter, within 90 deg of the bow
+    (``goal_offset_rad``: the goal's bearing minus the heading, wrapped). ArduRover flies a velocity target as
+    heading + forward speed, and on a hull that skids in turns that misses a 1 m arrival circle or orbits it;
+    its waypoint navigation follows the ground track and arrives within WP_RADIUS. ``active``: the answer of
+    the last cycle (kept up to ``radius_m`` + FINAL_APPROACH_HYSTERESIS_M, whatever the bow does)."""
+    if radius_m <= 0.0 or pilot_mode != "colregs" or vel_gap_mps > FINAL_APPROACH_VEL_TOL_MPS:
+        return False
+    if active:
+        return goal_distance_m <= radius_m + FINAL_APPROACH_HYSTERESIS_M
+    return goal_distance_m <= radius_m and abs(goal_offset_rad) <= FINAL_APPROACH_MAX_OFFSET_RAD

@@ -108,7 +108,11 @@ def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
     velocity-following error, d_CR 6 m) on rudder_throttle.parm: 9 consecutive passes at 10x, min separation
     2.10-2.28 m, arrivals craft1 127-143 s, craft2 198-240 s, 83-241 s wall on the shared machine (45-90 s CPU
     for all processes). Before, with the defaults: -2.14 m, -1.25 m, or a boat orbiting its goal in GUIDED.
-    With [guided_turn] and reopen_goal_m (as shipped), 2 runs: 2.21, 2.30 m, arrivals 165.6-180.1 s, 4 / 4.
+    With [guided_turn] and reopen_goal_m, 2 runs: 2.21, 2.30 m, arrivals 165.6-180.1 s, 4 / 4. That version failed
+    in CI: craft1's goal is in static craft3's COLREGs band, so it arrives in GUIDED, and it passed 0.74-1.03 m from
+    it (6 runs; radius 1.0) and once orbited it to the end. With [link] final_approach_m 5 (the goal handed to
+    ArduRover's waypoint navigation for the last metres): 0.19-0.21 m, 12 of 13 runs passed (the last 5 in a row);
+    the failure was another mode (craft1 south of craft3, squeezed between craft2 and craft3: -0.82 m).
     README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)

@@ -116,3 +116,19 @@ def test_that_named_value_float_round_trips_and_long_names_are_refused():
 def test_that_a_non_finite_velocity_target_is_refused():
     with pytest.raises(ValueError):
         encode.velocity_target(gcs_mav(), 1, 1, 0, np.array([math.nan, 0.0]))
+
+
+def test_that_a_position_target_asks_the_position_alone_in_degE7_and_refuses_non_finite():
+    mav = gcs_mav()
+    back = mavlink.MAVLink(None).decode(bytearray(
+        encode.position_target(mav, 1, 1, 4321, -35.2949911, 149.1252201).pack(mav)))
+    ignore = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+              | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    assert back.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and back.type_mask == ignore
+    assert (back.lat_int, back.lon_int, back.time_boot_ms) == (-352949911, 1491252201, 4321)
+    assert back.coordinate_frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    for bad in ((math.nan, 149.0), (-35.0, math.inf), (91.0, 0.0)):
+        with pytest.raises(ValueError):
+            encode.position_target(mav, 1, 1, 0, *bad)

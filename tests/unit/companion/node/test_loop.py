@@ -620,3 +620,39 @@ def test_that_a_forged_first_fix_sets_neither_the_clock_nor_our_position():
     assert node.stats_dict()["autopilot_clock"]["start_series_dropped"] == 1
     assert node.stats.counters.get("autopilot_reboots", 0) == 0
     assert len(link.of("SET_POSITION_TARGET_LOCAL_NED")) == 1   # commanding from the fifth real fix on
+
+
+@pytest.mark.parametrize("approach_m", [0.0, 5.0])
+def test_that_with_final_approach_an_unconstrained_last_stretch_is_the_autopilots_waypoint_until_a_contact_binds(
+        approach_m):
+    # GUIDED (taken over), the goal 4 m north, a static vessel 16 m east: disc separation 3.0 m on its first report
+    # (see the takeover test above), in the COLREGs band, abeam and clear of the way north, so V = U.
+    node, link, clock = make_node(guided_always=False, final_approach_m=approach_m)
+    ap = AutopilotMessages()
+    boot(node, ap, AUTO, goal=(30.0, 0.0))
+    contact = ap.ais(235012345, 26.0, 16.0)
+    sail(node, ap, clock, 1.0, 1.5, pos=(26.0, 0.0), extra=lambda t: [ap.heartbeat(AUTO), contact])
+    assert node.memory.mode == "colregs"
+    n_vel = len(link.of("SET_POSITION_TARGET_LOCAL_NED"))
+    sail(node, ap, clock, 1.5, 3.0, pos=(26.0, 0.0), extra=lambda t: [ap.heartbeat(GUIDED), contact])
+    out = node.last_output
+    assert np.hypot(*(out.chosen_vel_ned_mps - out.desired_vel_ned_mps)) < 1e-6 and out.chosen_vel_ned_mps[0] > 0.3
+    targets = link.of("SET_POSITION_TARGET_GLOBAL_INT")
+    if approach_m == 0.0:
+        assert not targets and len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= n_vel + 14
+        return
+    # once, then again after command_retry_s (1 s) while the autopilot has not reported it: 1.5 s of GUIDED -> 2
+    lat, lon = geodesy.ned_to_geodetic(30.0, 0.0, HOME)
+    assert len(targets) == 2 and len(link.of("SET_POSITION_TARGET_LOCAL_NED")) == n_vel
+    assert all(t.type_mask == 3576 and t.coordinate_frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+               and (t.lat_int, t.lon_int) == (round(lat * 1e7), round(lon * 1e7)) for t in targets)
+    assert node.stats.counters["final_approaches"] == 1
+    reported = ap.wire(ap.mav.position_target_global_int_encode(3000, 6, 3576, round(lat * 1e7), round(lon * 1e7),
+                                                                0, 0, 0, 0, 0, 0, 0, 0, 0))
+    node.handle(reported)
+    sail(node, ap, clock, 3.0, 5.0, pos=(26.0, 0.0), extra=lambda t: [ap.heartbeat(GUIDED), contact])
+    assert len(link.of("SET_POSITION_TARGET_GLOBAL_INT")) == 2        # reported: not sent again
+    # the vessel moves to dead ahead, 9 m off: the pilot's velocity departs from U -> velocity targets at once
+    ahead = ap.ais(235012345, 35.0, 0.0)
+    sail(node, ap, clock, 5.0, 6.0, pos=(26.0, 0.0), extra=lambda t: [ap.heartbeat(GUIDED), ahead])
+    assert not node.approach and len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= n_vel + 5

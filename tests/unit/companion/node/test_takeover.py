@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from companion.node import takeover
@@ -44,3 +46,24 @@ def test_that_leaving_guided_for_an_operator_mode_while_commanding_hands_over_th
     assert not takeover.operator_took_over(GUIDED, AUTO, commanding=True)      # our own hand-back
     assert not takeover.operator_took_over(GUIDED, HOLD, commanding=False)
     assert not takeover.operator_took_over(AUTO, HOLD, commanding=True)         # AUTO finished its mission
+
+
+@pytest.mark.parametrize("active, band, dist_m, offset_deg, gap_mps, expected", [
+    (False, "colregs", 4.9, 80.0, 0.0, True),      # near, ahead enough, unconstrained
+    (False, "colregs", 5.1, 0.0, 0.0, False),      # beyond the radius
+    (False, "colregs", 4.0, 100.0, 0.0, False),    # goal behind the beam: turned to in steps first
+    (True, "colregs", 5.9, 170.0, 0.0, True),      # once in: kept to radius + 1 m, whatever the bow does
+    (True, "colregs", 6.1, 0.0, 0.0, False),
+    (False, "colregs", 2.0, 0.0, 0.011, False),    # a contact's constraint or a rule bends V off U
+    (True, "colregs", 2.0, 0.0, 0.011, False),
+    (False, "emergency", 2.0, 0.0, 0.0, False),    # emergency band: the pilot's velocity, always
+    (False, "free", 2.0, 0.0, 0.0, False),         # free: AUTO sails (hand-back)
+])
+def test_that_the_final_approach_is_taken_only_near_the_goal_unconstrained_in_the_colregs_band(
+        active, band, dist_m, offset_deg, gap_mps, expected):
+    assert takeover.final_approach(active, band, 5.0, dist_m, math.radians(offset_deg), gap_mps) is expected
+
+
+def test_that_a_final_approach_radius_of_zero_never_approaches():
+    assert not takeover.final_approach(False, "colregs", 0.0, 0.0, 0.0, 0.0)
+    assert not takeover.final_approach(True, "colregs", 0.0, 0.0, 0.0, 0.0)
