@@ -98,6 +98,7 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     goals = {v.name: np.array(v.target_m, dtype=float) for v in scenario.controlled}
     memory = {name: PilotMemory() for name in params}
     world = initial_world(scenario)
+    own_index = {name: [s.name for s in world.ships].index(name) for name in params}   # the world keeps its order
     res = RunResult(scenario, settings, eta={n: [] for n in [v.name for v in scenario.vessel]},
                     vel_ned={v.name: [] for v in scenario.vessel}, outputs={n: [] for n in params})
     centralized = settings.guidance.form == "centralized"
@@ -117,7 +118,7 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
         if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
             break
         if perception is None:   # every ship as an obstacle once per step, each vessel's list without itself
-            seen = {name: [ob for ob in everyone if ob.ident != name] for name in params}
+            seen = {name: everyone[:i] + everyone[i + 1:] for name, i in own_index.items()}   # (names are unique)
         else:
             seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
         heading_for = goals
