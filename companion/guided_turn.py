@@ -13,7 +13,8 @@ a heading ``max_offset_deg`` off the bow, so the autopilot turns at its full rat
 at ``turn_speed_mps``, so the hull slows while it turns and its turning circle (radius speed / rate)
 shrinks. The side is the one whose predicted arc (:func:`arc_min_separation_m`: heading at the turn
 rate, speed toward the turn speed at the hull's decel or accel, every contact at constant velocity)
-keeps the larger least disc separation; the shorter way unless the other is clearly better. Once chosen,
+keeps the larger least disc separation; the shorter way unless the other is clearly better (by
+``side_gain_m``) and the shorter one's arc keeps less than ``short_way_clear_m``. Once chosen,
 the side is held until the target is within ``max_offset_deg`` of the bow (no flip-flop mid-turn).
 """
 
@@ -51,6 +52,9 @@ class GuidedTurnSettings:
                                doc="how long after the turn the predicted arc is still checked")
     side_gain_m: float = spec(0.5, unit="m", lo=0.0, hi=100.0,
                               doc="the longer way is taken only if its arc keeps this much more separation")
+    short_way_clear_m: float = spec(math.inf, unit="m", lo=0.0,
+                                    doc="the shorter way is taken whenever its arc keeps this much separation "
+                                        "(inf: the arcs alone decide)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +122,7 @@ def shape(wanted_vel_ned_mps: np.ndarray, pos_ned_m: np.ndarray, heading_rad: fl
         arcs = tuple(arc_min_separation_m(pos_ned_m, heading_rad, speed_mps, d, turns[d], course, target_speed,
                                           own_disc_radius_m, obstacles, s) for d in (1, -1))
         sep = {1: arcs[0], -1: arcs[1]}
-        side = -short if sep[-short] > sep[short] + s.side_gain_m else short
+        side = -short if sep[short] < s.short_way_clear_m and sep[-short] > sep[short] + s.side_gain_m else short
     ask = heading_rad + side * limit
     speed = min(s.turn_speed_mps, target_speed)
     return TurnStep(np.array([speed * math.cos(ask), speed * math.sin(ask)]), side, offset, arcs)

@@ -85,3 +85,16 @@ def test_that_a_slower_target_than_the_turn_speed_keeps_its_speed_and_that_off_m
     off = GuidedTurn(GuidedTurnSettings())
     assert np.array_equal(off.step(wanted, np.zeros(2), 0.0, 0.3, 3.5, []).vel_ned_mps, wanted)
     assert np.array_equal(shape(np.zeros(2), np.zeros(2), 0.0, 0.3, 3.5, [], S).vel_ned_mps, np.zeros(2))
+
+
+@pytest.mark.parametrize("clear_m, side", [(math.inf, -1), (0.9, -1), (0.8, 1)])
+def test_that_the_short_way_is_kept_when_its_arc_keeps_short_way_clear_m(clear_m, side):
+    # the half-turn geometry above: heading north at 0.1 m/s, asked due south (180 deg: the shorter way is starboard),
+    # a disc at (0, 3). Starboard's arc keeps 0.854 m, port's 2.0 m > 0.854 + side_gain 0.5: the arcs alone take the
+    # long way (port); with short_way_clear_m 0.8 the starboard arc (0.854 >= 0.8) is clear enough and kept, at 0.9 not.
+    s = GuidedTurnSettings(enabled=True, turn_speed_mps=0.1, turn_rate_dps=10.0, after_turn_s=10.0, side_gain_m=0.5,
+                           short_way_clear_m=clear_m)
+    step = shape(np.array([-0.1, 0.0]), np.zeros(2), 0.0, 0.1, 0.5, [static(0.0, 3.0)], s)
+    stbd, port = step.arc_separation_m
+    assert stbd == pytest.approx(0.854, abs=0.01) and port == pytest.approx(2.0, abs=0.01)
+    assert step.side == side
