@@ -112,8 +112,9 @@ def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
     in CI: craft1's goal is in static craft3's COLREGs band, so it arrives in GUIDED, and it passed 0.74-1.03 m from
     it (6 runs; radius 1.0) and once orbited it to the end. With [link] final_approach_m 5 (the goal handed to
     ArduRover's waypoint navigation for the last metres): 0.19-0.21 m, 12 of 13 runs passed (the last 5 in a row);
-    the failure was another mode (craft1 south of craft3, squeezed between craft2 and craft3: -0.82 m).
-    README "With real ArduRover SITL"."""
+    the failure was another mode (craft1 south of craft3, squeezed between craft2 and craft3: -0.82 m) after a long-way
+    loop in front of craft3; with [guided_turn] short_way_clear_m 1.5 too: 10 of 10, 2.23-2.34 m, craft1 157.7-159.8 s,
+    39-86 s wall at load 9-11. README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
 
