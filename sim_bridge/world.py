@@ -14,7 +14,7 @@ import numpy as np
 
 from companion.scenario import Scenario, ScenarioVessel
 from companion.geometry import body_to_ned, rotate
-from companion.vessel import VesselModel, load_vessel, rk4_many, rk4_step
+from companion.vessel import VesselConfig, VesselModel, load_vessel, rk4_many, rk4_step
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -61,13 +61,15 @@ def _initial_ship(v: ScenarioVessel) -> ShipState:
     return ShipState(v.name, eta, nu, v.controlled, v.disc_radius_m, v.hull_radius_m)
 
 
-def models_for(scenario: Scenario) -> dict[str, VesselModel]:
-    """One VesselModel per controlled vessel, loaded from config/vessels/<model>.toml (cached per model)."""
+def models_for(scenario: Scenario, hulls: Mapping[str, VesselConfig] | None = None) -> dict[str, VesselModel]:
+    """One VesselModel per controlled vessel, loaded from config/vessels/<model>.toml (cached per model), or
+    taken from ``hulls`` (model name -> its loaded config) where the caller has read it already."""
     cache: dict[str, VesselModel] = {}
     out = {}
     for v in scenario.controlled:
         if v.model not in cache:
-            cache[v.model] = VesselModel.from_config(load_vessel(v.model))
+            hull = hulls.get(v.model) if hulls is not None else None
+            cache[v.model] = VesselModel.from_config(load_vessel(v.model) if hull is None else hull)
         out[v.name] = cache[v.model]
     return out
 

@@ -91,8 +91,9 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     tools.perception.NoisyAis) used instead of perfect knowledge (:func:`obstacles_for`).
     """
     see = obstacles_for if perception is None else (lambda w, own: perception.obstacles(w, own, w.t_s))
-    models = models_for(scenario)
-    params = {v.name: PilotParams.build(settings, load_vessel(v.model), disc_radius_m=v.disc_radius_m,
+    hulls = {m: load_vessel(m) for m in dict.fromkeys(v.model for v in scenario.controlled)}   # each file read once
+    models = models_for(scenario, hulls)
+    params = {v.name: PilotParams.build(settings, hulls[v.model], disc_radius_m=v.disc_radius_m,
                                         hull_radius_m=v.hull_radius_m, cruise_speed_mps=v.cruise_speed_mps)
               for v in scenario.controlled}
     goals = {v.name: np.array(v.target_m, dtype=float) for v in scenario.controlled}
