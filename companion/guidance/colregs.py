@@ -117,9 +117,16 @@ def cpa(own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray, other_pos_ned_m:
     range (the distance at max(tcpa, 0)). No relative motion: tcpa 0, dcpa the present range.
     """
     # plain floats: called some 40 times a pilot step, where numpy's per-call cost dominated
-    rx, ry = float(other_pos_ned_m[0]) - float(own_pos_ned_m[0]), float(other_pos_ned_m[1]) - float(own_pos_ned_m[1])
-    vx = float(other_vel_ned_mps[0]) - float(own_vel_ned_mps[0])
-    vy = float(other_vel_ned_mps[1]) - float(own_vel_ned_mps[1])
+    return _cpa_xy(float(own_pos_ned_m[0]), float(own_pos_ned_m[1]), float(own_vel_ned_mps[0]),
+                   float(own_vel_ned_mps[1]), float(other_pos_ned_m[0]), float(other_pos_ned_m[1]),
+                   float(other_vel_ned_mps[0]), float(other_vel_ned_mps[1]))
+
+
+def _cpa_xy(own_n: float, own_e: float, own_vn: float, own_ve: float, oth_n: float, oth_e: float, oth_vn: float,
+            oth_ve: float) -> tuple[float, float]:
+    """:func:`cpa` on plain floats (NED components)."""
+    rx, ry = oth_n - own_n, oth_e - own_e
+    vx, vy = oth_vn - own_vn, oth_ve - own_ve
     vv = vx * vx + vy * vy
     tcpa = 0.0 if vv < 1e-12 else -(rx * vx + ry * vy) / vv
     t = max(tcpa, 0.0)
@@ -387,14 +394,19 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
             roles = dict.fromkeys(idents, "none")
             obstacles = [obstacles[i] for i in _maybe_roled(settings, memory, own_pos, own_vel, own_disc_radius_m,
                                                              obstacles, stacked)]
+    own_n, own_e, own_vn, own_ve = float(own_pos[0]), float(own_pos[1]), float(own_vel[0]), float(own_vel[1])
     for ob in obstacles:
         roles[ob.ident] = "none"
-        if not settings.enabled or ob.speed_mps < settings.static_speed_mps:
+        if not settings.enabled:
+            continue
+        # each contact's components as plain floats once (ob.speed_mps, the separation and cpa on them)
+        on, oe = float(ob.pos_ned_m[0]), float(ob.pos_ned_m[1])
+        ovn, ove = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
+        if math.hypot(ovn, ove) < settings.static_speed_mps:
             continue
         radii = own_disc_radius_m + ob.disc_radius_m
-        separation = math.hypot(float(ob.pos_ned_m[0]) - float(own_pos[0]),
-                                float(ob.pos_ned_m[1]) - float(own_pos[1])) - radii
-        dcpa, tcpa = cpa(own_pos, own_vel, ob.pos_ned_m, ob.vel_ned_mps)
+        separation = math.hypot(on - own_n, oe - own_e) - radii
+        dcpa, tcpa = _cpa_xy(own_n, own_e, own_vn, own_ve, on, oe, ovn, ove)
         prior = memory.contacts.get(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
             continue  # past and clear: released
