@@ -176,12 +176,18 @@ def _step(sim: JsonSim, world: WorldState, pkt: ServoPacket) -> tuple[WorldState
 
 
 class AisPublisher:
-    """Publishes the traffic of the world every ``period_s`` of sim time; static data every ``static_every``-th time."""
+    """Publishes the traffic of the world every ``period_s`` of sim time; static data (type 5: the dimensions) with
+    each of the first ``static_first`` reports, then every ``static_every``-th time.
+
+    ArduRover does not get the type 5 of the connect snapshot or of the first report (its AIS serial port is open
+    before AP_AIS reads it): with static data every 15th report only, every companion drew each contact with its
+    default 10 m hull for the first 30 s, and in paper Case 1 both boats were taken over at 2.3 s by a static vessel
+    11.6 m away ("colregs at 3.0 m") and sailed half a minute of phantom avoidance."""
 
     def __init__(self, server: ais_nmea.AisTcpServer, mmsis: dict[str, int], home: Home,
-                 period_s: float = 2.0, static_every: int = 15):
+                 period_s: float = 2.0, static_every: int = 15, static_first: int = 5):
         self.server, self.mmsis, self.home = server, mmsis, home
-        self.period_s, self.static_every = period_s, static_every
+        self.period_s, self.static_every, self.static_first = period_s, static_every, static_first
         self._next_t = -math.inf
         self._count = 0
 
@@ -190,7 +196,7 @@ class AisPublisher:
             self._next_t, self._count = -math.inf, 0
         if world.t_s + 1e-9 < self._next_t:
             return
-        static = self._count % self.static_every == 0
+        static = self._count < self.static_first or self._count % self.static_every == 0
         self.server.broadcast(ais_nmea.world_reports(world, self.mmsis, self.home, static=static))
         self.server.set_snapshot(ais_nmea.world_reports(world, self.mmsis, self.home, static=True))
         self._count += 1

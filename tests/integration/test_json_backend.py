@@ -7,6 +7,7 @@ companion.vessel directly with the tau the stock rudder/throttle mapping gives b
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -291,3 +292,41 @@ def test_main_json_refuses_a_vessel_that_is_not_controlled(tmp_path, capsys):
     path.write_text(SCENARIO)
     assert main_json([str(path), "--ardupilot-json", "--vessel", "ferry", "--port", "0"]) == 2
     assert "not a controlled vessel" in capsys.readouterr().err
+
+
+class _Collect:
+    """Stands in for AisTcpServer: keeps each broadcast's message types."""
+
+    def __init__(self):
+        self.broadcasts = []
+
+    def broadcast(self, lines):
+        self.broadcasts.append(sorted({decode(*group).msg_type for group in _groups(lines)}))
+
+    def set_snapshot(self, lines):
+        pass
+
+
+def _groups(lines):
+    """NMEA lines grouped into messages (a type 5 is two fragments)."""
+    out, part = [], []
+    for line in lines:
+        part.append(line)
+        if line.split(",")[1] == line.split(",")[2]:   # fragment count == fragment number: the last one
+            out.append(part)
+            part = []
+    return out
+
+
+def test_that_static_data_goes_with_each_of_the_first_five_reports_then_every_fifteenth(tmp_path):
+    path = tmp_path / "scenario.toml"
+    path.write_text(SCENARIO)
+    scenario = load_scenario(path)
+    sim = make_sim(scenario, "own", "rudder-throttle")
+    server = _Collect()
+    ais = AisPublisher(server, traffic_mmsis(scenario, own="own"), HOME, period_s=2.0)
+    for k in range(32):
+        ais.update(dataclasses.replace(sim.start, t_s=2.0 * k))
+    with_static = [k for k, types in enumerate(server.broadcasts) if 5 in types]
+    assert with_static == [0, 1, 2, 3, 4, 15, 30]
+    assert all(1 in types for types in server.broadcasts)
