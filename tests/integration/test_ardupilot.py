@@ -114,7 +114,9 @@ def test_that_case_1_passes_on_ardurover_in_guided_mode(tmp_path):
     ArduRover's waypoint navigation for the last metres): 0.19-0.21 m, 12 of 13 runs passed (the last 5 in a row);
     the failure was another mode (craft1 south of craft3, squeezed between craft2 and craft3: -0.82 m) after a long-way
     loop in front of craft3; with [guided_turn] short_way_clear_m 1.5 too: 10 of 10, 2.23-2.34 m, craft1 157.7-159.8 s,
-    39-86 s wall at load 9-11. README "With real ArduRover SITL"."""
+    39-86 s wall at load 9-11; and with sim_bridge's AIS static data from the first report (before, craft3 was drawn
+    with the default 10 m hull for 30 s): 13 of 13, 2.24-2.26 m, arrivals 115.7-118.5 / 108.9-109.4 s, 2 / 2, 53-109 s
+    wall at load 9-16. README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE1, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 2,
           handbacks=True)
 
