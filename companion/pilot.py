@@ -175,7 +175,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         # toggling the bias each step (a cooperating pair eroded 0.35 m of separation that way, fast-3-00851)
         U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, risk_vel, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
-                                     slacken_for_port_crossers=g.method == "velocity_obstacle")
+                                     slacken_for_port_crossers=g.method == "velocity_obstacle", stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
     return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked)
 
@@ -213,11 +213,12 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
 
 
 def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, stacked) -> float:
-    """min over obstacles (stacked arrays) and own velocities of risk.time_to_contact_s (compiled, same operations)."""
+    """min over obstacles (stacked arrays) and own velocities (2,) of risk.time_to_contact_s (compiled, same operations)."""
     P, Vj, Rj = stacked
-    (v1n, v1e), (v2n, v2e) = own_vels
-    return _least_ttc(P, Vj, Rj, float(params.disc_radius_m), float(pos[0]), float(pos[1]), float(v1n), float(v1e),
-                      float(v2n), float(v2e))
+    asf = np.asarray
+    (v1n, v1e), (v2n, v2e) = asf(own_vels[0], float).tolist(), asf(own_vels[1], float).tolist()   # plain floats
+    pn, pe = asf(pos, float).tolist()
+    return _least_ttc(P, Vj, Rj, float(params.disc_radius_m), pn, pe, v1n, v1e, v2n, v2e)
 
 
 @numba.njit(cache=True)

@@ -91,13 +91,15 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     tools.perception.NoisyAis) used instead of perfect knowledge (:func:`obstacles_for`).
     """
     see = obstacles_for if perception is None else (lambda w, own: perception.obstacles(w, own, w.t_s))
-    models = models_for(scenario)
-    params = {v.name: PilotParams.build(settings, load_vessel(v.model), disc_radius_m=v.disc_radius_m,
+    hulls = {m: load_vessel(m) for m in dict.fromkeys(v.model for v in scenario.controlled)}   # each file read once
+    models = models_for(scenario, hulls)
+    params = {v.name: PilotParams.build(settings, hulls[v.model], disc_radius_m=v.disc_radius_m,
                                         hull_radius_m=v.hull_radius_m, cruise_speed_mps=v.cruise_speed_mps)
               for v in scenario.controlled}
     goals = {v.name: np.array(v.target_m, dtype=float) for v in scenario.controlled}
     memory = {name: PilotMemory() for name in params}
     world = initial_world(scenario)
+    own_index = {name: [s.name for s in world.ships].index(name) for name in params}   # the world keeps its order
     res = RunResult(scenario, settings, eta={n: [] for n in [v.name for v in scenario.vessel]},
                     vel_ned={v.name: [] for v in scenario.vessel}, outputs={n: [] for n in params})
     centralized = settings.guidance.form == "centralized"
@@ -109,15 +111,15 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
     t0 = time.perf_counter()
     for k in range(n_steps + 1):
         t = world.t_s
-        for s in world.ships:
+        everyone = obstacles_for(world, None) if perception is None else None
+        for i, s in enumerate(world.ships):
             res.eta[s.name].append(s.eta.copy())
-            res.vel_ned[s.name].append(s.vel_ned_mps)
+            res.vel_ned[s.name].append(s.vel_ned_mps if everyone is None else everyone[i].vel_ned_mps)  # the same
         res.t_s.append(t)
         if k == n_steps or (all_arrived_at is not None and t - all_arrived_at >= SETTLE_AFTER_ARRIVAL_S):
             break
         if perception is None:   # every ship as an obstacle once per step, each vessel's list without itself
-            everyone = obstacles_for(world, None)
-            seen = {name: [ob for ob in everyone if ob.ident != name] for name in params}
+            seen = {name: everyone[:i] + everyone[i + 1:] for name, i in own_index.items()}   # (names are unique)
         else:
             seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
         heading_for = goals
@@ -146,9 +148,12 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
                 res.arrival_time_s[name] = t
         if all_arrived_at is None and len(res.arrival_time_s) == len(params):
             all_arrived_at = t
-        for _ in range(PHYSICS_SUBSTEPS):
-            world = step_world(models, world, taus, dt_phys)
-            world, res.aground = ground_ships(world, zones, res.aground)
+        if zones:
+            for _ in range(PHYSICS_SUBSTEPS):
+                world = step_world(models, world, taus, dt_phys)
+                world, res.aground = ground_ships(world, zones, res.aground)
+        else:   # nothing to run aground on: the substeps in one call (the same numbers as one call each)
+            world = step_world(models, world, taus, dt_phys, substeps=PHYSICS_SUBSTEPS)
         if progress is not None and k % 50 == 0:
             progress(t)
     res.wall_s = time.perf_counter() - t0
