@@ -13,6 +13,7 @@ boat in GUIDED once; an operator who then picks another mode keeps it until GUID
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.link.encode import ROVER_MODES
@@ -62,7 +63,7 @@ def operator_took_over(old_mode: int, new_mode: int, commanding: bool) -> bool:
 
 
 FINAL_APPROACH_VEL_TOL_MPS = 0.01   # the pilot's velocity counts as its desired one within this
-FINAL_APPROACH_MAX_OFFSET_RAD = 1.5707963267948966   # entered with the goal within 90 deg of the bow
+FINAL_APPROACH_MAX_OFFSET_RAD = math.pi / 2.0  # entered with the goal within 90 deg of the bow
 FINAL_APPROACH_HYSTERESIS_M = 1.0   # left this far beyond final_approach_m
 
 
