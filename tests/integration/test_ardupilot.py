@@ -139,7 +139,9 @@ def test_that_case_2_passes_on_four_ardurover_instances(tmp_path):
     third failed here: craft3 passed 1.04 m from its goal (radius 1.0) and circled it between its parked
     neighbours (12 takeovers, 11 hand-backs). 12 runs with both fixes: no overlap (0.01-2.56 m). Before them:
     1 of 3 passed (-2.01, -1.43 m: a boat asked for a velocity behind its beam turned at speed into the other),
-    then -3.90 m (an arrived boat's loiter). README "With real ArduRover SITL"."""
+    then -3.90 m (an arrived boat's loiter). With [link] final_approach_m, short_way_clear_m and sim_bridge's AIS static
+    data from the first report, 7 consecutive runs: all passed, 1.32-1.75 m, 5 / 5 to 7 / 7, 94-182 s wall; in 3 of
+    them craft4 orbited its goal for 110 s before arriving at 218 s. README "With real ArduRover SITL"."""
     check(run_ardupilot(CASE2, tmp_path, binary=BINARY, speedup=SPEEDUP, output="guided", quiet=True), tmp_path, 4,
           handbacks=True)
 
