@@ -712,7 +712,13 @@ def demo(out_dir: Path) -> bool:
     return ok
 
 
+def _interrupted(signum, frame) -> None:
+    """SIGTERM as Ctrl-C: the run's ``finally`` stops every process it started (a plain kill left them running)."""
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _interrupted)
     ap = argparse.ArgumentParser(prog="python -m tools.sitl", description=__doc__.splitlines()[0])
     ap.add_argument("scenario", type=Path)
     ap.add_argument("--out", type=Path, required=True)

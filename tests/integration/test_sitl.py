@@ -73,3 +73,43 @@ def test_that_our_scenarios_pass_over_mavlink(tmp_path, name, output):
     path = CONFIG_DIR / "scenarios" / f"{name}.toml"
     n = sum(1 for v in run_scenario.load_scenario(path).vessel if v.controlled)
     check(run_sitl(path, tmp_path, speedup=10.0, output=output, quiet=True), tmp_path, n)
+
+
+def _processes_naming(text: str) -> list[int]:
+    """PIDs whose command line contains ``text`` (from /proc; zombies have none and do not count)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if text in (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+def test_that_a_sitl_run_stopped_by_sigterm_stops_every_process_it_started(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2]), "MAVLINK20": "1"}
+    tool = subprocess.Popen([sys.executable, "-m", "tools.sitl", str(CASE1), "--out", str(out), "--no-record"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60.0
+    while len(_processes_naming(str(out))) < 3 and time.monotonic() < deadline:   # sim_bridge + companions up
+        time.sleep(0.2)
+    assert len(_processes_naming(str(out))) >= 3
+    tool.send_signal(signal.SIGTERM)
+    assert tool.wait(timeout=60) == 1
+    assert b"interrupted: all processes stopped" in tool.stderr.read()
+    deadline = time.monotonic() + 10.0
+    while _processes_naming(str(out)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = _processes_naming(str(out))
+    for pid in left:   # do not leave them running when this fails
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
