@@ -170,6 +170,8 @@ NOISE_ESCAPE_REGRESSIONS = [
     ("fast", 4, 609, True),      # -0.175 (three controlled: max-CPA answers swapped sides)
     ("fast", 4, 930, True),      # -0.640: a 0.55 m/s contact read 0.46-0.61 m/s switched the look-ahead on and off
     ("fast", 4, 280, True),      # -0.488 (failed before the look-ahead too)
+    ("fast", 4, 2147, True), ("fast", 4, 2427, True), ("fast", 4, 2574, True), ("fast", 4, 2622, True),
+                                 # later finds of the same campaign: -1.58, -0.27, -0.89, -1.89 (+2.7 to +4.1 now)
     # the campaign's AIS model dropped a contact silent for 30 s even inside the band; the node holds it
     # (tools.perception.NoisyAis hold_band_m, as companion.node.loop):
     ("fast", 4, 1172, True),     # -0.563: ts2 (0.36 m/s) 6 m off, 44 s between its reports: dropped, re-found at 0 m
