@@ -102,7 +102,8 @@ class EscapeChoice:
 def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, heading_rad: float,
                     own_vel_ned_mps: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle], *,
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
-                    hold_cost: float = 0.01, hold_clearance_m: float = 0.0) -> EscapeChoice:
+                    hold_cost: float = 0.01, hold_clearance_m: float = 0.0,
+                    hold_max_cpa_m: float | None = None) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
     acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step)."""
@@ -133,7 +134,8 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
         safe[-1] = clear[-1] >= clearance_m - hold_clearance_m
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
-    elif previous is not None and clear[-1] >= clear.max() - hold_clearance_m:
+    elif previous is not None and clear[-1] >= clear.max() - (hold_clearance_m if hold_max_cpa_m is None
+                                                                 else hold_max_cpa_m):
         i = len(C) - 1                     # the escape held, while within the slack of the largest clearance:
         # near-equal max-CPA courses on either side of a contact swapped with each AIS report (fast-4-00451)
     else:                                  # largest clearance (1 cm ties), then the cheapest
