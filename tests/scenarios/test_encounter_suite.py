@@ -176,6 +176,10 @@ NOISE_ESCAPE_REGRESSIONS = [
     # (tools.perception.NoisyAis hold_band_m, as companion.node.loop):
     ("fast", 4, 1172, True),     # -0.563: ts2 (0.36 m/s) 6 m off, 44 s between its reports: dropped, re-found at 0 m
     ("fast", 4, 1230, True),     # +1.82 but no arrival
+    # the max-CPA hold of 1 m kept a course 1 m worse than the best to the overlap; 0.3 m (ESCAPE_MAX_CPA_HOLD_M):
+    ("fast", 4, 1775, True),     # -0.486 with the 1 m hold (-0.308 on 523c9a9), +0.285 now
+    ("fast", 4, 2815, True), ("fast", 4, 3184, True),
+                                 # later finds of the seed-4 campaign on 523c9a9: -1.08, -0.16 (+3.97, +3.37 now)
 ]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement.
 DEFAULT_REGRESSIONS = [
