@@ -133,11 +133,12 @@ def test_that_faster_traffic_that_does_not_give_way_is_kept_clear_of(path):
 @pytest.mark.parametrize("path", FAST_ALL, ids=[p.stem for p in FAST_ALL])
 def test_that_every_escapable_fast_encounter_is_kept_clear_and_the_rest_is_said(path):
     summary = summarize(run(load_scenario(path), NEW))
-    if summary["escapability"]["label"] == "escapable":
-        check(summary)
+    if summary["escapability"]["label"] == "escapable" or summary["min_separation_m"] >= 0.0:
+        check(summary)   # a marginal encounter kept clear (popup_astern_16 +0.83 m) owes no 'cannot clear'
     else:   # physics: report it, early, and arrive anyway
         assert summary["colav"]["messages"], "no 'cannot clear' message"
         assert summary["colav"]["messages"][0]["t_s"] <= 2.0
+        assert all(v["arrived"] for v in summary["vessels"].values() if v["controlled"])
 
 
 # -- escapable overlaps found by the random campaigns (issue 10), regenerated from (family, seed, index) --
