@@ -86,6 +86,7 @@ def test_that_every_imazu_encounter_is_free_of_hull_collisions_with_ais_noise(pa
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)   # 200 runs: past the default 300 s on a loaded 2-core machine
 def test_that_a_200_encounter_random_campaign_passes(tmp_path):
     code = campaign.main(["--random", "200", "--seed", "1", "--out", str(tmp_path), "--jobs", "2", "--quiet"])
     tot = json.loads((tmp_path / "campaign.json").read_text())
@@ -94,6 +95,7 @@ def test_that_a_200_encounter_random_campaign_passes(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)   # 200 runs: past the default 300 s on a loaded 2-core machine
 def test_that_a_200_encounter_random_campaign_with_ais_noise_has_no_hull_collision(tmp_path):
     campaign.main(["--random", "200", "--seed", "1", "--noise", "--out", str(tmp_path), "--jobs", "2", "--quiet"])
     tot = json.loads((tmp_path / "campaign.json").read_text())
