@@ -282,7 +282,8 @@ class Node:
         if not self.approach or self.autopilot is None or self.autopilot.custom_mode != takeover.GUIDED:
             return
         goal = self.mission.goal_latlon_deg(self.options.goal_latlon_deg)
-        if goal is not None and abs(msg.lat_int - round(goal[0] * 1e7)) <= 2 and abs(msg.lon_int - round(goal[1] * 1e7)) <= 2:
+        if (goal is not None and abs(msg.lat_int - round(goal[0] * 1e7)) <= 2
+                and abs(msg.lon_int - round(goal[1] * 1e7)) <= 2):
             self._approach_confirmed = True
 
     def _on_mission_count(self, msg) -> None:
@@ -356,7 +357,8 @@ class Node:
             self.log(f"pilot step works again after {self.stats.counters['pilot_error']} errors in all")
         self.last_output = out
         if self.link_ok:
-            self._command(out, eta, nu, [*obstacles, *shore], at_goal=bool(np.allclose(waypoint, goal)), goal=goal)
+            self._command(out, eta, nu, [*obstacles, *shore],
+                          final_goal=goal if np.allclose(waypoint, goal) else None)
         self.stats.add_cycle(t_s, (time.perf_counter() - wall0) * 1e6)
         self.stats.record_step(out, previous, t_s)
         if out.mode != previous:
@@ -434,7 +436,7 @@ class Node:
             self.recorder.log_event(t_s, "WARN" if out.mode == "emergency" else "INFO", text, kind="mode")
 
     def _command(self, out: PilotOutput, eta: np.ndarray, nu: np.ndarray, obstacles: Sequence, *,
-                 at_goal: bool = False, goal: np.ndarray | None = None) -> None:
+                 final_goal: np.ndarray | None = None) -> None:
         mav, ts, mode = self.link.mav, self.target_system, self.autopilot.custom_mode
         if self.operator_mode is not None:
             if mode not in takeover.TAKEOVER_MODES:
@@ -462,7 +464,7 @@ class Node:
             chans = encode.rc_channels(self.vessel.actuator, self.vessel.pwm, alloc.force_n, alloc.azimuth_rad)
             self.output.command(encode.rc_override(mav, ts, 1, chans))
         else:
-            if at_goal and goal is not None and self._final_approach(out, eta, goal):
+            if final_goal is not None and self.ls.final_approach_m > 0.0 and self._final_approach(out, eta, final_goal):
                 return
             vel = np.zeros(2) if out.mode == "arrived" else self._guided_velocity(out, eta, nu, obstacles)
             self.output.command(encode.velocity_target(mav, ts, 1, int(self.t_s * 1000), vel))
