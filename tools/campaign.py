@@ -58,9 +58,11 @@ RUN_FIELDS = ("run_id", "method", "scenario", "source", "passed", "error", "min_
               "collisions", "arrived", "controlled", "judged", "compliant", "qp_fallbacks", "time_colregs_s",
               "time_emergency_s", "sim_time_s", "wall_s", "cpu_s", "worker",
               # issue 10 (tools.encounters.colav_summary): the run's escapability label (per vessel:
-              # tools.escapability.run_label), the first controlled vessel's route metrics, Rule 8
-              "escapability", "path_ratio", "delay_s", "max_course_change_deg", "rule8_judged", "rule8_ok",
-              "no_safe_velocity_msgs")
+              # tools.escapability.run_label), whether its escapable overlaps all came before a track
+              # of the contact (perception-limited, tools.escapability.perception_limited), the first
+              # controlled vessel's route metrics, Rule 8
+              "escapability", "perception_limited", "path_ratio", "delay_s", "max_course_change_deg",
+              "rule8_judged", "rule8_ok", "no_safe_velocity_msgs")
 ENCOUNTER_FIELDS = ("run_id", "vessel", "contact", "contact_controlled", "first_role", "cpa_separation_m",
                     "cpa_distance_m", "cpa_time_s", "passed", "manoeuvre_start_s", "max_course_change_deg",
                     "passing_side", "own_astern", "compliant", "rule_8", "rules")
@@ -146,7 +148,8 @@ def _colav_row(summary: Mapping) -> dict:
     colav = summary.get("colav") or {}
     route = next(iter((colav.get("routes") or {}).values()), {})
     r8 = colav.get("rule_8") or {"judged": 0, "compliant": 0}
-    return {"escapability": (summary.get("escapability") or {}).get("label", ""),
+    esc = summary.get("escapability") or {}
+    return {"escapability": esc.get("label", ""), "perception_limited": bool(esc.get("perception_limited")),
             "path_ratio": route.get("path_ratio"), "delay_s": route.get("delay_s"),
             "max_course_change_deg": route.get("max_course_change_deg"),
             "rule8_judged": r8["judged"], "rule8_ok": r8["compliant"],
@@ -297,6 +300,8 @@ def totals(rows: Sequence[Mapping[str, str]], encounters: Sequence[Mapping[str, 
     encs = [{"first_role": e["first_role"] or None, "compliant": _bool(e["compliant"])} for e in encounters]
     seps = [float(r["min_separation_m"]) for r in ok_rows]
     esc = [r for r in ok_rows if r.get("escapability") == "escapable"]
+    late = [r for r in esc if _bool(r.get("perception_limited", "")) is True]   # apart: no track in time
+    ours = [r for r in esc if _bool(r.get("perception_limited", "")) is not True]
     inesc = [r for r in ok_rows if r.get("escapability") in ("marginal", "unescapable")]
     ratios = [v for v in (_num(r.get("path_ratio", "")) for r in ok_rows) if v is not None]
     delays = [v for v in (_num(r.get("delay_s", "")) for r in ok_rows) if v is not None]
@@ -317,10 +322,12 @@ def totals(rows: Sequence[Mapping[str, str]], encounters: Sequence[Mapping[str, 
         "arrived_fraction": sum(int(r["arrived"]) for r in ok_rows) / n_ctrl if n_ctrl else None,
         "compliance": aggregate(encs),
         "escapable_runs": len(esc),
-        "overlaps_escapable": sum(float(r["min_separation_m"]) < 0.0 for r in esc),
+        "overlaps_escapable": sum(float(r["min_separation_m"]) < 0.0 for r in ours),
+        "overlaps_perception": sum(float(r["min_separation_m"]) < 0.0 for r in late),
+        "collisions_perception": sum(int(r["collisions"]) > 0 for r in late),
         "overlaps_unescapable": sum(float(r["min_separation_m"]) < 0.0 for r in inesc),
         "unescapable_runs": len(inesc),
-        "collisions_escapable": sum(int(r["collisions"]) > 0 for r in esc),
+        "collisions_escapable": sum(int(r["collisions"]) > 0 for r in ours),
         "path_ratio_median": float(np.median(ratios)) if ratios else None,
         "path_ratio_max": max(ratios, default=None),
         "delay_median_s": float(np.median(delays)) if delays else None,
@@ -369,6 +376,8 @@ TABLE_ROWS: tuple[tuple[str, Callable[[Mapping], str]], ...] = (
     ("runs with a disc overlap", lambda t: str(t["runs_with_disc_overlap"])),
     ("  of them escapable / not (tools.escapability)",
      lambda t: f"{t['overlaps_escapable']} of {t['escapable_runs']} / {t['overlaps_unescapable']} of {t['unescapable_runs']}"),
+    ("  escapable, contact untracked in time (perception): overlaps / collisions",
+     lambda t: f"{t['overlaps_perception']} / {t['collisions_perception']}"),
     ("min separation Δ (m)", lambda t: f"{t['min_separation_m']:+.3f}"),
     ("min hull gap (m)", lambda t: f"{t['min_hull_gap_m']:+.3f}"),
     ("controlled vessels arrived", lambda t: _pct(t["arrived_fraction"])),

@@ -216,17 +216,25 @@ def colav_summary(res, encounters: Sequence[Mapping]) -> dict:
     """The summary's issue-10 keys: ``colav`` (route metrics per vessel, Rule 8 aggregate, the pilots'
     no-safe-velocity messages) and ``escapability``: tools.escapability's label of every controlled
     vessel (``vessels``) and the run's label (``label``, ``vessel``: whose label decided it, with its
-    ``inner_best_m`` / ``outer_best_m``; tools.escapability.run_label)."""
-    from tools.escapability import run_label, scenario_verdicts
+    ``inner_best_m`` / ``outer_best_m``; tools.escapability.run_label); with a perception model, the
+    overlaps a vessel had no track in time for (``late_tracks``) and whether they are all the run's
+    escapable overlaps (``perception_limited``: reported apart; tools.escapability.perception_limited)."""
+    from tools.escapability import late_tracks, perception_limited, run_label, scenario_verdicts
     messages = [{"t_s": float(o.t_s), "vessel": name, "text": m}
                 for name, outs in res.outputs.items() for o in outs for m in getattr(o, "messages", ())]
     verdicts = scenario_verdicts(res.scenario, res.settings)
     seps = {pair: float(s.min()) for pair, s in res.separations().items()}
     label, who = run_label(verdicts, seps)
     v = verdicts[who]
+    late = late_tracks(res, res.settings)
     return {
         "colav": {"routes": route_metrics(res), "rule_8": rule_8_entry(encounters), "messages": messages},
         "escapability": {"label": label, "vessel": who, "inner_best_m": v.inner_best_m, "outer_best_m": v.outer_best_m,
                          "vessels": {n: {"label": x.label, "inner_best_m": x.inner_best_m,
-                                         "outer_best_m": x.outer_best_m} for n, x in verdicts.items()}},
+                                         "outer_best_m": x.outer_best_m} for n, x in verdicts.items()},
+                         "perception_limited": perception_limited(verdicts, seps, {(x.vessel, x.contact) for x in late}),
+                         "late_tracks": [{"vessel": x.vessel, "contact": x.contact, "overlap_t_s": x.overlap_t_s,
+                                          "first_tracked_t_s": x.first_tracked_t_s,
+                                          "inner_best_m": None if math.isinf(x.inner_best_m) else x.inner_best_m}
+                                         for x in late]},
     }

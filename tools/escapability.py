@@ -27,6 +27,16 @@ if a controlled vessel of an overlapping pair was labelled escapable (it could h
 whatever the other did), else the better of the overlapping vessels' labels; without one, the best
 label over the controlled vessels (an overlap would have been ours).
 
+Perception-limited (:func:`late_tracks`, :func:`perception_limited`; runs with a perception model, e.g. AIS
+loss): the label is about the initial state, but a vessel cannot act on a contact it has no track of.
+An overlap episode of controlled vessel x with contact o is *late* when x had no track of o before the
+discs overlapped, or when from the true state at the step x first had one (or the end of an earlier
+overlap of the pair, whichever is later) no inner manoeuvre against o alone keeps clear. A contact
+dropped and found again counts from its first track (a drop is the tracker's doing, ours). The oracle
+from the truth at that step is more than the vessel knew, so an overlap called late could not have been
+avoided with what it had received; one it could have avoided stays ours. A run is perception-limited
+when it has an overlap, and every overlapping pair's escapable controlled vessels were late for it.
+
     python -m tools.escapability config/scenarios/encounters_fast      # label every controlled vessel
 """
 
@@ -37,7 +47,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Collection, Sequence
 
 import numpy as np
 
@@ -99,17 +109,18 @@ def label(inner_best_m: float, outer_best_m: float) -> str:
     return "unescapable" if outer_best_m < 0.0 else "marginal"
 
 
+def _cpa_horizon_s(rel_pos_m: np.ndarray, rel_vel_mps: np.ndarray, remaining_s: float) -> float:
+    """Until the straight-line CPA of a contact (relative position, velocity) is 30 s past, at most remaining_s."""
+    ww = float(rel_vel_mps @ rel_vel_mps)
+    t_cpa = 0.0 if ww < 1e-12 else -float(rel_pos_m @ rel_vel_mps) / ww
+    return float(min(remaining_s, max(t_cpa, 0.0) + 30.0))
+
+
 def horizon_of(scenario, own_name: str) -> float:
     """Until every target's straight-line CPA with own's initial line is 30 s past (at most the duration)."""
     own = next(v for v in scenario.vessel if v.name == own_name)
-    t_end = 0.0
-    for v in scenario.vessel:
-        if v.name == own_name:
-            continue
-        r, w = v.pos_ned_m - own.pos_ned_m, v.vel_ned_mps - own.vel_ned_mps
-        ww = float(w @ w)
-        t_end = max(t_end, 0.0 if ww < 1e-12 else -float(r @ w) / ww)
-    return float(min(scenario.duration_s, max(t_end, 0.0) + 30.0))
+    return max((_cpa_horizon_s(v.pos_ned_m - own.pos_ned_m, v.vel_ned_mps - own.vel_ned_mps, scenario.duration_s)
+                for v in scenario.vessel if v.name != own_name), default=min(scenario.duration_s, 30.0))
 
 
 def scenario_verdict(scenario, settings, own_name: str | None = None) -> Verdict:
@@ -142,6 +153,65 @@ def run_label(verdicts: dict[str, Verdict], min_separation_m: dict[tuple[str, st
     pool = overlapping or set(verdicts)
     best = min(sorted(pool), key=lambda n: LABEL_ORDER.index(verdicts[n].label))
     return verdicts[best].label, best
+
+
+@dataclass(frozen=True, slots=True)
+class LateTrack:
+    """An overlap of controlled ``vessel`` with ``contact`` it could not act on in time (module docstring)."""
+
+    vessel: str
+    contact: str
+    overlap_t_s: float                 # start of the pair's first overlap
+    first_tracked_t_s: float | None    # the first step the vessel had a track of the contact (None: never)
+    inner_best_m: float                # the oracle's inner best from the true state then (-inf: not tracked in time)
+
+
+def late_tracks(res, settings) -> list[LateTrack]:
+    """Every (controlled vessel, contact) of an overlapping pair whose every overlap episode was late
+    (module docstring). ``res``: tools.run_scenario.RunResult; empty without a perception model
+    (``res.tracked`` empty: every contact known from the start)."""
+    if not res.tracked:
+        return []
+    from companion.vessel import load_vessel
+    vessels = {v.name: v for v in res.scenario.vessel}
+    t = np.asarray(res.t_s)
+    out = []
+    for (a, b), sep in res.separations().items():
+        if sep.min() >= 0.0:
+            continue
+        inside = sep < 0.0
+        onsets = np.flatnonzero(inside & np.r_[True, ~inside[:-1]])
+        ends = np.flatnonzero(~inside & np.r_[False, inside[:-1]])
+        for x, o in ((a, b), (b, a)):
+            if x not in res.tracked:
+                continue
+            k_first = next((k for k, ids in enumerate(res.tracked[x]) if o in ids), None)
+            inner = envelopes(settings, load_vessel(vessels[x].model))[0]
+            best = -math.inf
+            for k0 in onsets:
+                k_s = None if k_first is None or k_first >= k0 else max([k_first, *ends[ends < k0]])
+                if k_s is None:
+                    continue
+                eta_x, v_x = np.asarray(res.eta[x][k_s]), np.asarray(res.vel_ned[x][k_s])
+                p_o, v_o = np.asarray(res.eta[o][k_s])[:2], np.asarray(res.vel_ned[o][k_s])
+                horizon = _cpa_horizon_s(p_o - eta_x[:2], v_o - v_x, res.scenario.duration_s - t[k_s])
+                best = best_separation_m(eta_x[:2], float(eta_x[2]), float(np.hypot(*v_x)), vessels[x].disc_radius_m,
+                                         [(p_o, v_o, vessels[o].disc_radius_m)], inner, horizon)
+                if best >= 0.0:
+                    break
+            if best < 0.0:
+                out.append(LateTrack(x, o, float(t[onsets[0]]), None if k_first is None else float(t[k_first]),
+                                     best))
+    return out
+
+
+def perception_limited(verdicts: dict[str, Verdict], min_separation_m: dict[tuple[str, str], float],
+                       late: Collection[tuple[str, str]]) -> bool:
+    """True if the run has an overlap, an escapable controlled vessel of an overlapping pair, and every
+    such vessel was late (``late``: its (vessel, contact) pairs, :func:`late_tracks`) for its contact."""
+    esc = [(x, o) for (a, b), sep in min_separation_m.items() if sep < 0.0 for x, o in ((a, b), (b, a))
+           if x in verdicts and verdicts[x].label == "escapable"]
+    return bool(esc) and all(pair in late for pair in esc)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

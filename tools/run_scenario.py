@@ -52,6 +52,8 @@ class RunResult:
     shared_qp: list[tuple[float, bool]] = field(default_factory=list)  # centralized: (solve_us, fallback) per step
     route_length_m: dict[str, float] = field(default_factory=dict)     # with zones: each vessel's first planned route
     aground: dict[str, np.ndarray] = field(default_factory=dict)        # name -> eta where it touched a zone
+    # with a perception model: the contacts each controlled vessel had a track of, per control step (as t_s)
+    tracked: dict[str, list[tuple[str, ...]]] = field(default_factory=dict)
     wall_s: float = 0.0
 
     @property
@@ -122,6 +124,8 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
             seen = {name: everyone[:i] + everyone[i + 1:] for name, i in own_index.items()}   # (names are unique)
         else:
             seen = {name: see(world, name) for name in params}  # once per vessel and step (perception is stateful)
+            for name, obs in seen.items():
+                res.tracked.setdefault(name, []).append(tuple(o.ident for o in obs))
         heading_for = goals
         if zones:  # the route's next corner is the pilot's goal; every zone edge near is an obstacle
             heading_for = {}

@@ -22,7 +22,8 @@ collisions, vessels {name: {controlled, path_length_m, [arrived, arrival_time_s,
 max_abs_force_n, max_abs_azimuth_deg, max_allocation_residual, time_in_mode_s, time_arrived_s]}},
 qp {solves, median_us, p99_us, fallbacks, backend, form}, allocation {calls, median_us, p99_us},
 wall_time_s, realtime_factor, encounters, colregs, colav {routes, rule_8, messages}, escapability
-{label, vessel, inner_best_m, outer_best_m, vessels {name: {label, inner_best_m, outer_best_m}}}
+{label, vessel, inner_best_m, outer_best_m, vessels {name: {label, inner_best_m, outer_best_m}},
+perception_limited, late_tracks [{vessel, contact, overlap_t_s, first_tracked_t_s, inner_best_m}]}
 (tools.encounters.colav_summary; the run's label from every controlled vessel's), groundings, min_zone_clearance_m
 (None without zones; per vessel also min_zone_clearance_m, grounded and, where the driver planned one,
 route_length_m). A driver may add its own key (``sitl``).

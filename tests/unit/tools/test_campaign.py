@@ -295,3 +295,21 @@ def test_that_a_random_encounter_passes_and_its_file_reruns_to_the_same_figures(
     again = run_scenario.summarize(run_scenario.run(load_scenario(path), load_settings()))
     assert again["min_separation_m"] == pytest.approx(float(row["min_separation_m"]), abs=1e-9)
     assert again["collisions"] == 0 and math.isfinite(again["min_separation_m"])
+
+
+def test_that_escapable_overlaps_with_a_contact_not_tracked_in_time_are_counted_apart():
+    def row(run_id, sep, late, collisions=0, label="escapable"):
+        return {"run_id": run_id, "method": "default", "passed": str(sep >= 0.0), "error": "",
+                "min_separation_m": str(sep), "min_hull_gap_m": str(sep + 3.0), "collisions": str(collisions),
+                "arrived": "1", "controlled": "1", "qp_fallbacks": "0", "time_colregs_s": "0",
+                "time_emergency_s": "0", "cpu_s": "1", "sim_time_s": "60", "escapability": label,
+                "perception_limited": str(late)}
+    rows = [row("ours", -0.5, False), row("late", -1.0, True, collisions=1), row("clear", 2.0, False),
+            row("phys", -2.0, False, label="unescapable"),
+            {**row("old", 1.0, False), "perception_limited": ""}]   # a runs.csv from before the column
+    tot = campaign.totals(rows, [])
+    assert (tot["overlaps_escapable"], tot["escapable_runs"]) == (1, 4)
+    assert (tot["overlaps_perception"], tot["collisions_perception"], tot["collisions_escapable"]) == (1, 1, 0)
+    assert tot["overlaps_unescapable"] == 1 and tot["runs_with_disc_overlap"] == 3
+    table = campaign.table({"methods": {"default": tot}})
+    assert "contact untracked in time (perception): overlaps / collisions" in table

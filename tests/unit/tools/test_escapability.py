@@ -6,8 +6,8 @@ from companion import config
 from companion.scenario import Scenario
 from companion.settings import load_settings
 from companion.vessel import load_vessel
-from tools.escapability import (Envelope, Verdict, best_separation_m, envelopes, manoeuvre_tracks, run_label,
-                                scenario_verdict, scenario_verdicts)
+from tools.escapability import (Envelope, Verdict, best_separation_m, envelopes, late_tracks, manoeuvre_tracks,
+                                perception_limited, run_label, scenario_verdict, scenario_verdicts)
 
 SETTINGS = load_settings()
 INNER, OUTER = envelopes(SETTINGS, load_vessel("cybership2"))
@@ -109,3 +109,73 @@ def test_that_the_summary_splits_an_overlap_by_the_overlapping_vessel():
     esc = summary["escapability"]
     assert {n: e["label"] for n, e in esc["vessels"].items()} == {"coop": "escapable", "own": "unescapable"}
     assert (esc["label"], esc["vessel"]) == ("unescapable", "own")
+
+
+def head_on_run(tracked_from):
+    """Own at rest at the origin, ts0 from 30 m dead ahead at 0.5 m/s straight at it: the discs (7 m) touch
+    at t = 23 / 0.5 = 46 s. ``tracked_from``: the steps' times own has a track of ts0 (a predicate)."""
+    from tools.run_scenario import RunResult
+    sc = scenario(((30.0, 0.0), 180.0, 0.5), own_speed=0.0, duration=60.0)
+    t = np.round(np.arange(0.0, 60.0 + 1e-9, 0.1), 6)
+    res = RunResult(sc, SETTINGS, t_s=list(t), eta={"own": [np.zeros(3)] * len(t),
+                                                   "ts0": [np.array([30.0 - 0.5 * x, 0.0, np.pi]) for x in t]},
+                    vel_ned={"own": [np.zeros(2)] * len(t), "ts0": [np.array([-0.5, 0.0])] * len(t)})
+    res.tracked = {"own": [("ts0",) if tracked_from(x) else () for x in t]}
+    return res
+
+
+def test_that_an_overlap_before_the_contact_was_tracked_in_time_is_perception_limited():
+    # from t = 0 own escapes (a turn and 23 s of the inner envelope's acceleration clears 7 m abeam)
+    assert scenario_verdict(head_on_run(lambda t: True).scenario, SETTINGS).label == "escapable"
+    assert late_tracks(head_on_run(lambda t: True), SETTINGS) == []
+    # first tracked 2 s before the discs touch: the inner envelope's 3 s lag alone leaves own where it is
+    [late] = late_tracks(head_on_run(lambda t: t >= 44.0), SETTINGS)
+    assert (late.vessel, late.contact) == ("own", "ts0")
+    assert late.overlap_t_s == pytest.approx(46.1) and late.first_tracked_t_s == pytest.approx(44.0)
+    assert late.inner_best_m < 0.0
+    [never] = late_tracks(head_on_run(lambda t: False), SETTINGS)
+    assert never.first_tracked_t_s is None and never.inner_best_m == -np.inf
+    # tracked early, dropped, found again 2 s before: it counts from the first track (a drop is ours)
+    assert late_tracks(head_on_run(lambda t: t < 10.0 or t >= 44.0), SETTINGS) == []
+    # without a perception model every contact is known from the start
+    res = head_on_run(lambda t: False)
+    res.tracked = {}
+    assert late_tracks(res, SETTINGS) == []
+
+
+def test_that_a_run_is_perception_limited_only_when_every_escapable_overlap_was_late():
+    v = {"a": Verdict("escapable", 5.0, 5.0), "b": Verdict("unescapable", -2.0, -1.0),
+         "c": Verdict("escapable", 3.0, 3.0)}
+    assert perception_limited(v, {("a", "t"): -0.5, ("b", "c"): 2.0}, {("a", "t")})
+    assert not perception_limited(v, {("a", "t"): -0.5}, set())                          # a had a track: ours
+    assert not perception_limited(v, {("a", "t"): -0.5, ("c", "u"): -0.2}, {("a", "t")})  # c's overlap is ours
+    assert not perception_limited(v, {("b", "t"): -0.5}, {("b", "t")})     # b unescapable: apart already
+    assert not perception_limited(v, {("a", "t"): 0.5}, {("a", "t")})      # no overlap
+    # a pair of two escapable vessels is ours unless both were late
+    assert not perception_limited(v, {("a", "c"): -0.5}, {("a", "c")})
+    assert perception_limited(v, {("a", "c"): -0.5}, {("a", "c"), ("c", "a")})
+
+
+class BlindUntil:
+    """Perfect perception, but no contact at all before t_s (every report of it lost)."""
+
+    def __init__(self, t_s):
+        self.t_s = t_s
+
+    def obstacles(self, world, own, t_s):
+        from tools.run_scenario import obstacles_for
+        return obstacles_for(world, own) if t_s >= self.t_s - 1e-9 else []
+
+
+def test_that_the_summary_reports_an_overlap_with_a_contact_seen_too_late_apart():
+    # own 0.4 m/s north, ts0 head-on from 40 m at 0.5 m/s: escapable from the start; blind until t = 34 s,
+    # when ts0 is 40 - 0.9 * 34 = 9.4 m off (2.4 m of separation, closing 0.9 m/s: 2.7 s, inside the lag)
+    from tools.run_scenario import run, summarize
+    sc = scenario(((40.0, 0.0), 180.0, 0.5), duration=50.0)
+    res = run(sc, SETTINGS, perception=BlindUntil(34.0))
+    assert res.tracked["own"][0] == () and res.tracked["own"][-1] == ("ts0",)
+    esc = summarize(res)["escapability"]
+    assert summarize(res)["min_separation_m"] < 0.0
+    assert esc["label"] == "escapable" and esc["perception_limited"] is True
+    [late] = esc["late_tracks"]
+    assert (late["vessel"], late["contact"], late["first_tracked_t_s"]) == ("own", "ts0", pytest.approx(34.0))
