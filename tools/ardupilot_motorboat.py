@@ -147,24 +147,23 @@ def run_motorboat(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     names = {n: k for k, n in ap.ROVER_MODES.items()}
     t_auto = None
     try:
-        procs.append(spawn([sys.executable, "-m", "sim_bridge", str(scenario_path), "--traffic-only",
-                            f"--home={home.lat_deg},{home.lon_deg}", "--ais-port", str(ais_port),
-                            "--clock-from", f"tcp:127.0.0.1:{serial2}", "--start", "auto",
-                            "--truth", str(traffic_truth)], out_dir / "sim_bridge.log"))
+        spawn([sys.executable, "-m", "sim_bridge", str(scenario_path), "--traffic-only",
+               f"--home={home.lat_deg},{home.lon_deg}", "--ais-port", str(ais_port),
+               "--clock-from", f"tcp:127.0.0.1:{serial2}", "--start", "auto",
+               "--truth", str(traffic_truth)], out_dir / "sim_bridge.log", into=procs)
         wait_listening(ais_port, 30.0, procs[0])          # SITL's tcpclient connects once, at boot
         cmd = [str(binary), "--model", "motorboat", "--speedup", f"{speedup:g}", "-I", str(instance),
                f"--home={home.lat_deg:.8f},{home.lon_deg:.8f},{home.alt_m:g},{math.degrees(own.heading_rad) % 360:g}",
                "-w", "--sysid", "1", "--defaults", ",".join(str(p) for p in MOTORBOAT_PARMS),
                f"--serial5=tcpclient:127.0.0.1:{ais_port}"]
-        rover = spawn(cmd, out_dir / f"ardurover-{own.name}.log", cwd=Path(tmp))
-        procs.append(rover)
+        spawn(cmd, out_dir / f"ardurover-{own.name}.log", cwd=Path(tmp), into=procs)
         gcs = TruthGcs(pt.serial0, 1, home)
         if companion:
-            procs.append(spawn([sys.executable, "-m", "companion", "--connect", f"tcp:127.0.0.1:{pt.serial1}",
-                                "--target-system", "1", "--output", "guided", "--name", own.name,
-                                "--stats", str(stats_path), "--disc-radius-m", f"{own.disc_radius_m:g}",
-                                "--hull-radius-m", f"{own.hull_radius_m:g}", "--config", str(config),
-                                "--duration", f"{wall_limit + 10:g}"], out_dir / f"{own.name}.log"))
+            spawn([sys.executable, "-m", "companion", "--connect", f"tcp:127.0.0.1:{pt.serial1}",
+                   "--target-system", "1", "--output", "guided", "--name", own.name,
+                   "--stats", str(stats_path), "--disc-radius-m", f"{own.disc_radius_m:g}",
+                   "--hull-radius-m", f"{own.hull_radius_m:g}", "--config", str(config),
+                   "--duration", f"{wall_limit + 10:g}"], out_dir / f"{own.name}.log", into=procs)
         gcs.wait("heartbeat", lambda: gcs.mode is not None, 60.0)
         gcs.request_ekf_status()
         gcs.request(GLOBAL_POSITION_INT, 10.0)

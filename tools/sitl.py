@@ -85,16 +85,57 @@ def free_base_port(n_vessels: int, tries: int = 200) -> int:
     raise RuntimeError("no free block of loopback ports")
 
 
-def spawn(cmd: Sequence[str], log_path: Path, cwd: Path = REPO_ROOT, env: dict[str, str] | None = None) \
-        -> subprocess.Popen:
+class _StopRequest:
+    """SIGINT / SIGTERM as KeyboardInterrupt, held back while :func:`spawn` starts a process.
+
+    A stop taken inside ``subprocess.Popen`` (after the fork, before it returns) lost the child, which
+    outlived the run. Blocking the signals there instead is inherited by the child (the mask survives exec),
+    which then ignores the SIGTERM that should stop it; so the handler only notes the signal while a spawn is
+    under way, and the spawn raises it once the child is in its caller's list."""
+
+    def __init__(self) -> None:
+        self.spawning = 0
+        self.pending: int | None = None
+
+    def handler(self, signum: int, frame) -> None:
+        if self.spawning:
+            self.pending = signum
+            return
+        raise KeyboardInterrupt
+
+    def raise_pending(self) -> None:
+        if self.pending is not None and not self.spawning:
+            self.pending = None
+            raise KeyboardInterrupt
+
+
+_STOP = _StopRequest()
+
+
+def install_stop_handlers() -> None:
+    """SIGINT and SIGTERM raise KeyboardInterrupt (so a run's ``finally`` stops everything it started),
+    deferred past any :func:`spawn` under way. Main thread only, as every signal handler."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _STOP.handler)
+
+
+def spawn(cmd: Sequence[str], log_path: Path, cwd: Path = REPO_ROOT, env: dict[str, str] | None = None, *,
+          into: list[subprocess.Popen] | None = None) -> subprocess.Popen:
     """Start a process in its own process group, stdout and stderr to ``log_path``; ``env`` is added
-    to this process's environment."""
+    to this process's environment. ``into``: the caller's list of what it must stop, appended to before a
+    stop signal taken meanwhile is raised (with :func:`install_stop_handlers`)."""
     log = log_path.open("wb")
+    _STOP.spawning += 1
     try:
-        return subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=cwd, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+        p = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=cwd, stdin=subprocess.DEVNULL,
+                             start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+        if into is not None:
+            into.append(p)
     finally:
         log.close()
+        _STOP.spawning -= 1
+    _STOP.raise_pending()
+    return p
 
 
 def stop_all(procs: Sequence[subprocess.Popen], grace_s: float = STOP_GRACE_S) -> None:
@@ -318,13 +359,15 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
     companions: list[subprocess.Popen] = []
     routers: dict[str, subprocess.Popen] = {}
     router_cpu: dict[str, float | None] = {}
+    started: list[subprocess.Popen] = []   # everything spawned, whatever an interrupt left out of the lists above
     try:
         sim_extra = ["--duration", f"{duration:g}"] + (["--hold-until-commanded"] if hold else [])
         if record:
             sim_extra += ["--viewer", viewer] if viewer else []
             sim_extra += ["--record", str(recordings[None]), "--recording-id", recording_id,
                           "--arrival-radius-m", f"{settings.guidance.arrival_radius_m:g}"]
-        sim = spawn(sim_command(scenario_path, base, truth, speedup, sim_extra), out_dir / "sim_bridge.log")
+        sim = spawn(sim_command(scenario_path, base, truth, speedup, sim_extra), out_dir / "sim_bridge.log",
+                    into=started)
         procs.append(sim)
         for i in range(len(scenario.controlled)):
             wait_listening(base + 10 * i, 20.0, sim)
@@ -338,14 +381,15 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
             connect = (f"udpin:127.0.0.1:{base + 10 * i + UDP_OFFSET}" if via_mavproxy
                        else f"tcp:127.0.0.1:{base + 10 * i}")
             companions.append(spawn(companion_command(connect, i, v, output, stats_paths[v.name], config, extra),
-                                    out_dir / f"{v.name}.log"))
+                                    out_dir / f"{v.name}.log", into=started))
             procs.append(companions[-1])
             if via_mavproxy:
                 state = out_dir / f"mavproxy-{v.name}"
                 state.mkdir(exist_ok=True)
                 # HOME too: MAVProxy makes ~/.mavproxy and runs ~/.mavinit.scr; keep both inside the run
                 routers[v.name] = spawn(mavproxy_command(script, base + 10 * i, base + 10 * i + UDP_OFFSET, state),
-                                        out_dir / f"mavproxy-{v.name}.log", cwd=state, env={"HOME": str(state)})
+                                        out_dir / f"mavproxy-{v.name}.log", cwd=state, env={"HOME": str(state)},
+                                        into=started)
                 procs.append(routers[v.name])
         all_in_at = None
         while True:
@@ -371,6 +415,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
         router_cpu = {name: cpu_seconds(p.pid) for name, p in routers.items()}
         # companions first (they write their stats and recordings while the link is up), then the routers
         stop_all([*companions, *routers.values(), *procs[:1]])
+        stop_all([p for p in started if p.poll() is None])
     wall = time.monotonic() - t0
     reader.read()
     stats = {name: read_stats(p) for name, p in stats_paths.items()}
@@ -516,6 +561,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     reader = TruthReader(truth)
     names = {n: k for k, n in ap.ROVER_MODES.items()}
     fence_readback: dict[str, dict] = {}
+    started: list[subprocess.Popen] = []   # everything spawned, whatever an interrupt left out of the lists above
     try:
         sim_cmd = [sys.executable, "-m", "sim_bridge", str(scenario_path), "--ardupilot-json", "--all-vessels",
                    "--instance", str(first_instance), "--ais-port", str(ais_port), "--held", "--truth", str(truth),
@@ -523,7 +569,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
                    f"--home={home.lat_deg},{home.lon_deg},{home.alt_m}"]
         if model:
             sim_cmd += ["--model", model]
-        sim = spawn(sim_cmd, out_dir / "sim_bridge.log")
+        sim = spawn(sim_cmd, out_dir / "sim_bridge.log", into=started)
         procs.append(sim)
         for i in range(len(ctrl)):
             wait_listening(ais_port + i, 30.0, sim)   # tcpclient serial ports connect once, at boot
@@ -532,7 +578,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
             tmp_dirs.append(tmp)
             cmd = ap.ardurover_command(binary, pt.instance, i + 1, home, v.heading_rad * 180.0 / math.pi, speedup,
                                        output, ais_port + i, extra_parms)
-            rovers.append(spawn(cmd, out_dir / f"ardurover-{v.name}.log", cwd=Path(tmp)))
+            rovers.append(spawn(cmd, out_dir / f"ardurover-{v.name}.log", cwd=Path(tmp), into=started))
             procs.append(rovers[-1])
         gcs = [ap.Gcs(pt.serial0, i + 1) for i, pt in enumerate(ports)]
         if companions:
@@ -544,7 +590,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
                        "--duration", f"{wall_limit + 10:g}"]
                 if record:
                     cmd += ["--record", str(out_dir / f"{v.name}.rrd")]
-                comps.append(spawn(cmd, out_dir / f"{v.name}.log"))
+                comps.append(spawn(cmd, out_dir / f"{v.name}.log", into=started))
                 procs.append(comps[-1])
         for g in gcs:
             g.wait("heartbeat", lambda g=g: g.mode is not None, 60.0)
@@ -612,6 +658,7 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         for g in gcs:
             g.close()
         stop_all([*rovers, *procs[:1]])
+        stop_all([p for p in started if p.poll() is None])
         if keep_logs:
             for v, tmp in zip(ctrl, tmp_dirs):
                 logs = sorted(Path(tmp).glob("logs/*.BIN"), key=lambda f: f.stat().st_mtime)
@@ -712,13 +759,8 @@ def demo(out_dir: Path) -> bool:
     return ok
 
 
-def _interrupted(signum, frame) -> None:
-    """SIGTERM as Ctrl-C: the run's ``finally`` stops every process it started (a plain kill left them running)."""
-    raise KeyboardInterrupt
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    signal.signal(signal.SIGTERM, _interrupted)
+    install_stop_handlers()   # SIGTERM as Ctrl-C: a plain kill left the run's processes running
     ap = argparse.ArgumentParser(prog="python -m tools.sitl", description=__doc__.splitlines()[0])
     ap.add_argument("scenario", type=Path)
     ap.add_argument("--out", type=Path, required=True)

@@ -103,9 +103,8 @@ def test_that_a_sitl_run_stopped_by_sigterm_stops_every_process_it_started(tmp_p
     while len(_processes_naming(str(out))) < 3 and time.monotonic() < deadline:   # sim_bridge + companions up
         time.sleep(0.2)
     assert len(_processes_naming(str(out))) >= 3
-    # ... and each companion has written its first line, so the tool has its Popen back: a SIGTERM taken
-    # inside spawn (after the fork, before Popen returns) still loses that process (a known race, not fixed:
-    # blocking the signals there is inherited by the children, which then ignore the SIGTERM that stops them)
+    # ... and each companion has written its first line: the run is under way (a SIGTERM taken inside spawn,
+    # before Popen returns, is held until the child is in the run's list: tests/unit/tools/test_sitl_spawn.py)
     logs = [out / f"{name}.log" for name in ("craft1", "craft2")]
     while not all(p.exists() and p.stat().st_size for p in logs) and time.monotonic() < deadline:
         time.sleep(0.2)
