@@ -157,9 +157,19 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
     risk = g.trigger == "risk"
     ttc = math.inf
+    ttc_band = math.inf     # what the time band compares (a contact faster than us: scaled, below)
     if risk and in_range:   # min over in_range of time_to_contact_s at both velocities, compiled
-        ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
-    mode = select_mode(g, memory.mode, d, dist_target, ttc, params.band_time_s)
+        ttc = ttc_band = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
+        # A contact faster than our top speed enters the band at the look-ahead's horizon (two band times),
+        # not one: with two of them converging the escape set closed before either was 25 s away, and the
+        # look-ahead, asked at 25 s, had 0.5 m of clearance left (fast-30-00086). Same latch as the look-ahead.
+        P, Vj, Rj = stacked
+        fast = np.hypot(Vj[:, 0], Vj[:, 1]) > g.max_speed_mps - np.array(
+            [ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in memory.escape_fast else 0.0 for ob in in_range])
+        if fast.any():
+            ttc_fast = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), (P[fast], Vj[fast], Rj[fast]))
+            ttc_band = min(ttc, ttc_fast / ESCAPE_HORIZON_BANDS)
+    mode = select_mode(g, memory.mode, d, dist_target, ttc_band, params.band_time_s)
     # The velocity-obstacle method judges risk on the planned motion U: once it has slowed behind a
     # slow vessel, its own velocity shows no risk and it would never take the overtaking role.
     risk_vel = U if g.method == "velocity_obstacle" and math.hypot(vel_ned_mps[0], vel_ned_mps[1]) < math.hypot(

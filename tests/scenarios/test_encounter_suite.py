@@ -164,6 +164,9 @@ ESCAPE_REGRESSIONS = [
     ("fast", 20, 59, False), ("fast", 20, 78, False),
     ("fast", 20, 3, False),      # +0.005 with the first look-ahead: slow escapes toggled course every 2 s (the
                                  # escape held is now a commitment: +1.75)
+    # two faster targets converging: the escape set closed before either was one band time away; a faster
+    # contact now enters the band at two band times (companion.pilot.plan_velocity)
+    ("fast", 30, 86, False),     # -0.18 (+0.31 before the look-ahead), +2.94 now
 ]
 # Broken (or not fixed) by the look-ahead under AIS noise (10^4 campaign of seed 4), fixed by holding the max-CPA
 # answer within the slack and latching "faster than our top speed" with 0.1 m/s of hysteresis:

@@ -88,12 +88,24 @@ def run_steps(params, contact, n, eta=None, nu=None):
 
 
 def test_that_a_fast_contact_enters_the_band_by_time_before_its_distance():
-    # 27 m astern at 1.0 m/s, own 0.4 m/s: separation 20 m (> d_CR), contact in 20/0.6 = 33 s;
-    # band time = escape time (10 s) + 15 s = 25 s: free now, in the band once 25 s away
-    fast = Obstacle("mmsi:1", np.array([-27.0, 0.0]), np.array([1.0, 0.0]), 3.5, 2.0)
+    # band time = escape time (10 s) + 15 s = 25 s; a contact faster than our top speed (0.55 m/s) enters
+    # the band at the look-ahead's horizon, two band times (50 s), a slower one at one band time.
+    # Own 0.4 m/s north (present and desired velocity alike).
     assert NEW_PARAMS.band_time_s == pytest.approx(NEW_PARAMS.envelope.escape_time_s + 15.0)
-    out = run_steps(NEW_PARAMS, fast, 1)[0]
-    assert out.mode == "free" and out.time_to_contact_s == pytest.approx(20.0 / 0.6)
+    band = NEW_PARAMS.band_time_s
+
+    def first(pos, vel):
+        return run_steps(NEW_PARAMS, Obstacle("mmsi:1", np.array(pos), np.array(vel), 3.5, 2.0), 1)[0]
+
+    # 1.0 m/s from astern, closing at 0.6 m/s: separation 20 m (> d_CR), contact in 20 / 0.6 = 33 s
+    out = first([-27.0, 0.0], [1.0, 0.0])
+    assert out.mode == "colregs" and out.time_to_contact_s == pytest.approx(20.0 / 0.6)
+    assert band < 20.0 / 0.6 < 2.0 * band
+    out = first([-40.0, 0.0], [1.0, 0.0])                              # 33 / 0.6 = 55 s: beyond 2 band times
+    assert out.mode == "free" and out.time_to_contact_s == pytest.approx(33.0 / 0.6) and 33.0 / 0.6 > 2.0 * band
+    # 0.3 m/s head-on, slower than us, closing at 0.7 m/s: 33 s is outside the band, 23 s inside
+    assert first([7.0 + 0.7 * 33.0, 0.0], [-0.3, 0.0]).mode == "free"
+    assert first([7.0 + 0.7 * 23.0, 0.0], [-0.3, 0.0]).mode == "colregs"
     near = Obstacle("mmsi:1", np.array([-21.0, 0.0]), np.array([1.0, 0.0]), 3.5, 2.0)   # 14 / 0.6 = 23 s
     assert run_steps(NEW_PARAMS, near, 1)[0].mode == "colregs"
     assert run_steps(PARAMS, near, 1)[0].mode == "free"             # the paper's distance bands
