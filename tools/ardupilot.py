@@ -111,12 +111,16 @@ class Gcs:
         self.companion_lag_s: list[float] = []    # autopilot clock minus the companion's COLAV_SEP stamp
         self.companion_seen = False               # a HEARTBEAT of the companion, routed here by ArduPilot
 
-    def poll(self, timeout_s: float = 0.0) -> None:
-        """Read what has arrived; heartbeat once a second."""
+    def _heartbeat(self) -> None:
+        """Our HEARTBEAT, once a second."""
         now = time.monotonic()
         if now - self._last_hb > 1.0:
             self.m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             self._last_hb = now
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        """Read what has arrived; heartbeat once a second."""
+        self._heartbeat()
         msg = self.m.recv_match(blocking=timeout_s > 0, timeout=timeout_s or None)
         while msg is not None:
             self._on(msg)
@@ -219,13 +223,16 @@ class Gcs:
         self.m.mav.mission_count_send(self.ts, 1, count, mission_type)
         deadline = time.monotonic() + timeout_s
         count_sent, requested = time.monotonic(), False
+        protocol = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
         while time.monotonic() < deadline:
-            self.poll()
-            msg = self.m.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
-                                    timeout=0.5)
-            if msg is not None and getattr(msg, "mission_type", 0) != mission_type:
-                continue
-            if msg is None:
+            # One reader for everything: a poll() before this read used to swallow a request or the ACK that had
+            # already arrived, and the upload then waited for a repeat (a loaded Case 2 run: timed out at 60 s).
+            self._heartbeat()
+            msg = self.m.recv_match(blocking=True, timeout=0.5)
+            if msg is not None and msg.get_type() not in protocol:
+                self._on(msg)
+                msg = None
+            if msg is None or getattr(msg, "mission_type", 0) != mission_type:
                 # The protocol's sender repeats MISSION_COUNT until the first request comes (a busy or
                 # just-booted autopilot can miss it); one lost COUNT used to time the whole upload out.
                 if not requested and time.monotonic() - count_sent > 2.0:

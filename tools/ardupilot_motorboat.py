@@ -171,6 +171,8 @@ def run_motorboat(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
         gcs.upload_mission([ap.mission_latlon(own.target_m, home)])
         gcs.wait("EKF ready", lambda: (gcs.ekf_flags & ap.EKF_READY) == ap.EKF_READY
                  and not gcs.ekf_flags & ap.EKF_CONST_POS, 120.0)
+        if companion:   # the traffic starts at AUTO: a companion still starting (tens of s loaded) would miss it
+            gcs.wait("companion HEARTBEAT", lambda: gcs.companion_seen, 120.0)
         gcs.arm()
         gcs.wait("armed", lambda: gcs.armed, 30.0)
         gcs.set_mode("AUTO")

@@ -96,6 +96,7 @@ class Gcs:
         self.ais_vessel = 0
         self.ekf_ok = False
         self.reached: set[int] = set()
+        self.companion_seen = False     # a HEARTBEAT of the companion (MAV_COMP_ID_OBSTACLE_AVOIDANCE), routed here
         self._next_hb = 0.0
 
     def pump(self, timeout_s: float = 0.05) -> list:
@@ -124,6 +125,8 @@ class Gcs:
             if msg.lat or msg.lon:
                 n, e = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, HOME)
                 self.own.append((self.boot_s, n, e))
+        elif t == "HEARTBEAT" and msg.get_srcComponent() == mavutil.mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE:
+            self.companion_seen = True
         elif t == "STATUSTEXT":
             self.texts.append((self.boot_s, msg.text))
         elif t == "AIS_VESSEL":
@@ -244,6 +247,11 @@ def run_encounter(tmp: Path, instance: int, with_ais: bool, gcs_all_streams_afte
         companion = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=logs["companion"], stderr=subprocess.STDOUT)
         procs.append(companion)
         gcs.until(lambda: gcs.ekf_ok, 120, "the EKF")
+        # The scenario starts at AUTO: not before the companion is up. Its start (imports, kernels) took 20-26 s
+        # of wall clock on a loaded machine, 160-210 s of this 8x autopilot's time: the encounter was over (or
+        # half over: a takeover at 15 m, -18 m) before it first heard the ship, the AIS_VESSEL starvation warning
+        # beside it a symptom. It sends HEARTBEAT only once its kernels are ready and its link is up.
+        gcs.until(lambda: gcs.companion_seen, 180, "the companion's HEARTBEAT")
         gcs.upload_mission(GOAL_NORTH_M)
         if not late:
             gcs.all_streams()
