@@ -25,6 +25,8 @@ import argparse
 import json
 import math
 import sys
+import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,43 +106,63 @@ def segment_metrics(t_s: np.ndarray, vel_ned: np.ndarray, seg: Segment, settle_s
 
 
 class VelocitySender:
-    """``on_step`` for tools.sitl.run_ardupilot: the companion's velocity targets on the instance's SERIAL1,
-    one every ``SEND_PERIOD_S`` of simulated (= autopilot) time."""
+    """``on_step`` for tools.sitl.run_ardupilot: the companion's velocity targets on the instance's SERIAL1, one
+    every ``SEND_PERIOD_S`` of the autopilot's clock, paced as the companion paces its own: by the autopilot's
+    GLOBAL_POSITION_INT (asked for at 10 Hz), read in a thread of its own that blocks on the link. The value is the
+    schedule's at the newest simulated time the tool's loop has seen. (Paced by the tool's loop itself, which
+    polls every instance and reads the truth, a loaded machine starved it to 2.6-4.5 targets per simulated second
+    at 10x.)"""
 
     def __init__(self, port: int, target_system: int, segments: Sequence[Segment]):
         self.port, self.ts, self.segments = port, target_system, tuple(segments)
-        self.link = None
-        self.last_t_s = -math.inf
+        self.t_s: float | None = None
         self.sent = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     def __call__(self, t_s: float) -> None:
+        if t_s >= self.segments[-1].t1_s:   # the end: close before SITL stops (no TIME_WAIT left on SERIAL1)
+            self.close()
+            return
+        self.t_s = t_s
+        if self._thread is None and not self._stop.is_set():   # SITL listens on SERIAL1 from its boot
+            self._thread = threading.Thread(target=self._run, name="velocity-sender", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
         from pymavlink import mavutil
 
         from companion.link import encode
         from companion.link.connection import MAV_COMP_ID_OBSTACLE_AVOIDANCE
 
-        if t_s >= self.segments[-1].t1_s:   # the end: close before SITL stops (no TIME_WAIT left on SERIAL1)
-            self.close()
-            return
-        if self.link is False:
-            return
-        if self.link is None:   # SITL listens on SERIAL1 from its boot, long before the release
-            self.link = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port}", source_system=255,
-                                                   source_component=MAV_COMP_ID_OBSTACLE_AVOIDANCE,
-                                                   autoreconnect=False)
-        while self.link.recv_match(blocking=False) is not None:   # keep SITL's send buffer drained
-            pass
-        if t_s - self.last_t_s < 0.95 * SEND_PERIOD_S:
-            return
-        self.last_t_s = t_s
-        vel = np.asarray(target_at(self.segments, t_s), float)
-        self.link.mav.send(encode.velocity_target(self.link.mav, self.ts, 1, int(t_s * 1000), vel))
-        self.sent += 1
+        link = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port}", source_system=255,
+                                          source_component=MAV_COMP_ID_OBSTACLE_AVOIDANCE, autoreconnect=False)
+        try:
+            asked, last_boot_s = -math.inf, -math.inf
+            while not self._stop.is_set():
+                if time.monotonic() - asked > 2.0 and last_boot_s == -math.inf:   # until the first fix
+                    link.mav.command_long_send(self.ts, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                               mavutil.mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                               1e6 * SEND_PERIOD_S, 0, 0, 0, 0, 0)
+                    asked = time.monotonic()
+                msg = link.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.2)
+                if msg is None or msg.get_srcSystem() != self.ts:
+                    continue
+                boot_s = msg.time_boot_ms * 1e-3
+                if boot_s - last_boot_s < 0.95 * SEND_PERIOD_S:
+                    continue
+                last_boot_s = boot_s
+                t_s = self.t_s
+                vel = np.asarray(target_at(self.segments, t_s), float)
+                link.mav.send(encode.velocity_target(link.mav, self.ts, 1, int(t_s * 1000), vel))
+                self.sent += 1
+        finally:
+            link.close()
 
     def close(self) -> None:
-        if self.link:
-            self.link.close()
-            self.link = False   # closed for good
+        self._stop.set()   # closed for good
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
 
 
 def run(out_dir: Path, *, binary: Path, segments: Sequence[Segment], speedup: float = 10.0,
