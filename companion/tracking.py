@@ -39,6 +39,9 @@ spectral density q (``accel_psd_m2ps3``), discretised exactly (filterpy's
 The filter arithmetic is filterpy's functional ``predict``/``update`` (Joseph form) over
 immutable (x, P) snapshots: replay needs the state before each report, and reports differ in
 size (with or without velocity), which one fixed-size ``KalmanFilter`` object does not allow.
+:func:`predict_state`, :func:`kalman_update` and :func:`process_noise` are those three functions'
+own operations without their argument handling (the same numbers to the bit, checked against
+filterpy in test_tracking): filterpy's Q costs a Python loop over 16 entries per report.
 """
 
 from __future__ import annotations
@@ -50,9 +53,6 @@ from dataclasses import dataclass, field
 from typing import Collection
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
-from filterpy.kalman import predict as kf_predict
-from filterpy.kalman import update as kf_update
 from scipy.stats import chi2
 
 from companion.config import spec
@@ -187,14 +187,35 @@ def transition(dt_s: float) -> np.ndarray:
 
 
 def process_noise(dt_s: float, accel_psd_m2ps3: float) -> np.ndarray:
-    """Exact discrete Q(dt) (4, 4) of white acceleration noise, per axis q [[dt^3/3, dt^2/2], [dt^2/2, dt]]."""
-    return Q_continuous_white_noise(dim=2, dt=abs(dt_s), spectral_density=accel_psd_m2ps3,
-                                    block_size=2, order_by_dim=False)
+    """Exact discrete Q(dt) (4, 4) of white acceleration noise, per axis q [[dt^3/3, dt^2/2], [dt^2/2, dt]].
+
+    filterpy's ``Q_continuous_white_noise(dim=2, dt=|dt|, spectral_density=q, block_size=2,
+    order_by_dim=False)``, entry by entry with its own float operations (the same numbers to the bit,
+    test_tracking checks it): filterpy builds it with a Python loop over 16 entries, ~10 us a report."""
+    dt = abs(dt_s)
+    q = accel_psd_m2ps3
+    c, h, v = (dt**3) / 3. * q, (dt**2) / 2. * q, dt * q
+    return np.array([[c, 0.0, h, 0.0], [0.0, c, 0.0, h], [h, 0.0, v, 0.0], [0.0, h, 0.0, v]])
 
 
 def predict_state(x: np.ndarray, p: np.ndarray, dt_s: float, accel_psd_m2ps3: float) -> tuple[np.ndarray, np.ndarray]:
-    """(x, P) predicted by dt_s (negative dt extrapolates back, still adding |dt| of noise)."""
-    return kf_predict(x, p, F=transition(dt_s), Q=process_noise(dt_s, accel_psd_m2ps3))
+    """(x, P) predicted by dt_s (negative dt extrapolates back, still adding |dt| of noise).
+
+    filterpy's ``predict(x, P, F, Q)`` (u = 0, alpha = 1) with its own products, without its argument handling."""
+    f = transition(dt_s)
+    return np.dot(f, x) + 0.0, np.dot(np.dot(f, p), f.T) + process_noise(dt_s, accel_psd_m2ps3)
+
+
+def kalman_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray,
+                  h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, P) after measurement z (m,) with noise r (m, m) through h (m, 4), Joseph form: filterpy's
+    ``update(x, P, z, R, H)`` with its own products, without its argument handling (x 1-D, z (m,))."""
+    y = z - np.dot(h, x)
+    s_mat = np.dot(np.dot(h, p), h.T) + r
+    k = np.dot(np.dot(p, h.T), np.linalg.inv(s_mat))
+    x = x + np.dot(k, y)
+    i_kh = np.eye(4) - np.dot(k, h)
+    return x, np.dot(np.dot(i_kh, p), i_kh.T) + np.dot(np.dot(k, r), k.T)
 
 
 def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
@@ -328,7 +349,7 @@ class Tracker:
             d2 = float(y @ np.linalg.solve(s_mat, y))
             if d2 > gate_threshold(self.settings.gate_probability, len(z)):
                 return None
-        return kf_update(x, p, z, cov, h)
+        return kalman_update(x, p, z, cov, h)
 
     def _new_track(self, r: Report) -> _Track:
         x, p = self._initial(r)

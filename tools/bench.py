@@ -7,7 +7,8 @@ centralized_us.<backend>.<N>.{median,p99}, allocation_us.{median,p99} (one call 
 the pilot gave it in paper Case 2), allocation_random_walk_us (a random walk of mostly
 saturated tau, the hard end), step_us.{median,p99} (one vessel's whole pilot step),
 realtime_factor_case2, and, when their tools are present, companion_cycle_us.<contacts>.{median,p99}
-and recorder_log_cycle_us.{median,p99}.
+(this thread's CPU time of one control cycle of the node's code in this process, tools.companion_bench.
+cycles_in_process; ``over_mavlink``: the companion as its own process) and recorder_log_cycle_us.{median,p99}.
 
 ``previous`` holds the same figures for the previous code path (the SQP allocation,
 `companion.control.allocation_sqp`, in the pilot, one RK4 call per vessel in the world, and daqp for the
@@ -177,13 +178,14 @@ def bench_step(n: int, rng, settings=None) -> dict:
     mem = PilotMemory()
     obs = [Obstacle("a", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 3.5, 2.0),
            Obstacle("b", np.array([4.0, 9.0]), np.array([0.0, -0.3]), 3.5, 2.0)]
-    samples = []
+    samples, cpu = [], []
     eta, nu, goal = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]), np.array([30.0, 0.0])
     for i in range(n):
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time_ns(), time.perf_counter()
         _out, mem = pilot_step(p, mem, eta, nu, obs, goal, i * 0.1)
         samples.append((time.perf_counter() - t0) * 1e6)
-    return _stats(samples)
+        cpu.append((time.thread_time_ns() - c0) * 1e-3)
+    return {**_stats(samples), "cpu": _stats(cpu)}   # cpu: this thread's CPU time (the companion cycle's unit)
 
 
 def case2(make=allocation.Allocator, settings=None) -> tuple[dict, dict]:
@@ -281,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         from tools import companion_bench
         result["companion_cycle_us"] = companion_bench.measure(quick=args.quick)
         for key, value in result["companion_cycle_us"]["ratios"].items():
-            if key in companion_bench.GOALS:
+            if key not in ("goals", "met"):
                 result["ratios"][key] = value
     except ImportError:
         pass

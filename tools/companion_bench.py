@@ -1,24 +1,26 @@
-"""The companion's cycle time over MAVLink with 1, 20 and 200 AIS contacts; prints JSON.
+"""The companion's cycle: its CPU cost in-process (what tools.bench reports) and over MAVLink; prints JSON.
 
     python -m tools.companion_bench [--contacts 1 20 200] [--seconds 20] [--speedup 5]
 
 A fake autopilot in this script is a TCP server (ArduRover-like HEARTBEAT in GUIDED, armed)
-feeding own-ship GLOBAL_POSITION_INT + ATTITUDE at 10 Hz of autopilot time (``--speedup`` x
-faster on the wall clock) and N AIS_VESSEL contacts, each reported every 2 s of autopilot time,
-on rings 15-55 m around the boat. The companion runs as a separate process (``python -m
-companion``, guided_always). Reported per N:
+feeding own-ship GLOBAL_POSITION_INT + ATTITUDE at 10 Hz of autopilot time and N AIS_VESSEL
+contacts, each reported every 2 s of autopilot time, on rings 15-55 m around the boat.
 
-- ``cycle_us``: one control step inside the companion (expire + predict tracks, pilot_step,
-  encode and send), from its stats file;
-- ``latency_us``: wall time from this script sending a GLOBAL_POSITION_INT to receiving the
-  velocity target stamped with its time_boot_ms (loopback, both processes, parsing included).
-
-Issue 14's goals are ratios from this one run, under ``ratios``: the 20-contact cycle over one
-pilot step (``tools.bench``'s step, timed in this process just before; goal <= 2) and the
-200-contact cycle over the 20-contact one (goal <= 4). Beside them, ``paced_step_us``: the pilot step with 20
-contacts called once per cycle period (as the companion calls it) rather than back to back, and
-``cycle_20_over_paced_step_20``: what the node adds to such a step (the hot loop's step runs with warm caches;
-after each pause the step, in CPU time too, costs several times more on a loaded machine).
+- :func:`cycles_in_process` (tools.bench's ``companion_cycle_us``): the node's code in this process over a
+  real Link on loopback TCP, one receive pass per control cycle, timed in this thread's CPU time with
+  nothing else inside it: reading and parsing that cycle's messages, dispatch, decoding, tracking (the
+  reports' Kalman updates, every contact's prediction), the pilot step, the command's encoding and send.
+  Issue 14's goals are ratios of these medians from one run: the 20-contact cycle over one pilot step
+  (``tools.bench``'s step, 2 contacts, its CPU time in this process just before; goal <= 2) and the
+  200-contact cycle over the 20-contact one (goal <= 4). Beside them: the node's own pilot step on the
+  cycle's 20 contacts (``step_in_cycle_cpu``), and the cycle over it (what the node adds).
+- :func:`bench_one` (this script's ``results``, tools.bench's ``over_mavlink``): the companion as a separate
+  process (``python -m companion``, guided_always), autopilot time ``--speedup`` x the wall clock.
+  ``cycle_us`` is its stats file's wall time of one control step (expire + predict tracks, pilot_step,
+  encode and send; not the decoding); ``latency_us`` the wall time from this script sending a
+  GLOBAL_POSITION_INT to receiving the velocity target stamped with its time_boot_ms. Wall times of a paced
+  process on a shared machine: preemption and cold caches after each pause are in them
+  (``paced_step_us``: the 20-contact pilot step called once per cycle period, as the companion calls it).
 """
 
 from __future__ import annotations
@@ -198,6 +200,111 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
 GOALS = {"cycle_20_over_pilot_step": 2.0, "cycle_200_over_cycle_20": 4.0}
 
 
+class _Clock:
+    """A wall clock the bench advances (the node's heartbeats, watchdog and retries then run per cycle, not per
+    wall second: the same work on a fast machine and a slow one)."""
+
+    def __init__(self, t_s: float = 1000.0):
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+def cycles_in_process(n_contacts: int, cycles: int = 300, warm: int = 50, *, own_speed_mps: float = 0.0,
+                      sent: list | None = None, profile=None) -> dict:
+    """The CPU cost of one control cycle of the real node code, in this process: :meth:`Node.serve` over a real
+    :class:`Link` (loopback TCP to a :class:`FakeAutopilot` in this process), one pass per 0.1 s of autopilot
+    time. Each cycle's bytes (the AIS_VESSEL reports due, as in :func:`bench_one`; ATTITUDE; GLOBAL_POSITION_INT;
+    a HEARTBEAT every tenth) are written to the socket and readable before the pass is timed, so a pass is: read
+    and parse them, dispatch, decode, track (Kalman update of the reports, prediction of every contact), the
+    pilot step, the command's encoding and send, the wall-clock duties. No sleeps and no waits are inside it.
+
+    Returns {"cpu", "wall"}: {"median", "p99"} (us, this thread's CPU time and wall time per pass),
+    "steps" (passes that sent a command: all of them), "tracks", "mode" (the pilot's at the end). ``sent``, if
+    given, receives every message the node sent (parsed), for comparisons of behaviour; ``profile``, a
+    cProfile.Profile enabled around the timed passes only."""
+    import dataclasses
+    import select
+
+    import numpy as np
+
+    from companion.link.connection import Link
+    from companion.node import Node, NodeOptions
+    from companion.settings import load_settings
+    from companion.vessel import load_vessel
+
+    settings = load_settings()
+    settings = dataclasses.replace(settings, link=dataclasses.replace(settings.link, guided_always=True),
+                                   tracking=dataclasses.replace(settings.tracking, max_tracks=max(32, n_contacts)))
+    ap = FakeAutopilot()
+    clock = _Clock()
+    link = Link(f"tcp:127.0.0.1:{ap.port}", clock=clock)
+    ap.accept()
+    node = Node(link, settings, load_vessel(settings.vessel_model),
+                NodeOptions(disc_radius_m=3.5, hull_radius_m=2.0, target_system=1,
+                            goal_latlon_deg=geodesy.ned_to_geodetic(100.0, 0.0, HOME), name="bench"),
+                clock=clock, log=lambda text: None)
+    ring = contact_ring(n_contacts)
+    per_tick = n_contacts * 0.1 / AIS_PERIOD_S
+    cpu, wall, steps = [], [], 0
+    try:
+        ap.send(ap.home())
+        for k in range(warm + cycles):
+            t_s = 1.0 + 0.1 * k
+            data = [ap.heartbeat().pack(ap.mav)] if k % 10 == 0 else []
+            first = int(k * per_tick) % max(n_contacts, 1)
+            for j in range(int((k + 1) * per_tick) - int(k * per_tick)):
+                i = (first + j) % n_contacts
+                n0, e0 = ring[i]
+                data.append(ap.ais(300_000_000 + i, n0 + 0.2 * t_s, e0, sog_mps=0.2, cog_deg=0.0).pack(ap.mav))
+            north = own_speed_mps * (t_s - 1.0)
+            data += [ap.attitude(t_s).pack(ap.mav), ap.fix(t_s, north, 0.0, (own_speed_mps, 0.0)).pack(ap.mav)]
+            ap.send_raw(b"".join(data))
+            select.select([link.fileno()], [], [], 5.0)   # loopback: every byte of the cycle is there by now
+            clock.t_s += 0.1
+            before = node.output.commands_sent
+            if k >= warm and profile is not None:
+                profile.enable()
+            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+            node.serve()
+            c1, w1 = time.thread_time_ns(), time.perf_counter_ns()
+            if k >= warm and profile is not None:
+                profile.disable()
+            if k >= warm:
+                cpu.append((c1 - c0) * 1e-3)
+                wall.append((w1 - w0) * 1e-3)
+                steps += node.output.commands_sent > before
+            got = ap.poll()
+            if sent is not None:
+                sent.extend(got)
+        step_cpu = _step_in_cycle_cpu(node)
+    finally:
+        link.close()
+        ap.close()
+    return {"contacts": n_contacts, "cycles": cycles, "cpu": _stats(cpu), "wall": _stats(wall), "steps": steps,
+            "tracks": len(node.tracker), "mode": node.memory.mode, "step_cpu": _stats(step_cpu)}
+
+
+def _stats(samples) -> dict:
+    import numpy as np
+    return {"median": round(float(np.median(samples)), 1), "p99": round(float(np.percentile(samples, 99)), 1)}
+
+
+def _step_in_cycle_cpu(node, n: int = 200) -> list[float]:
+    """This thread's CPU time (us) of the node's own pilot step on its last cycle's inputs (every contact it
+    tracks, predicted to that cycle), called back to back from the same memory: the step inside the cycle."""
+    from companion.pilot import pilot_step
+    eta, nu = node.own.state()
+    obstacles, goal, memory = node.tracker.obstacles_at(node.t_s), node.goal_ned_m(), node.memory
+    out = []
+    for _ in range(n):
+        c0 = time.thread_time_ns()
+        pilot_step(node.params, memory, eta, nu, obstacles, goal, node.t_s)
+        out.append((time.thread_time_ns() - c0) * 1e-3)
+    return out
+
+
 def pilot_step_us(n: int = 1000) -> dict:
     """One vessel's pilot step in this process (tools.bench's own measurement), median/p99 us."""
     import numpy as np
@@ -232,7 +339,8 @@ def paced_step_us(n_contacts: int = 20, pause_s: float = 0.02, n: int = 150) -> 
 
 
 def ratios(pilot: dict, cycles: dict[int, dict]) -> dict:
-    """The goal ratios of medians (None where a contact count was not run)."""
+    """The goal ratios of medians (None where a contact count was not run). ``pilot`` and each of ``cycles``:
+    {"median", ...} in the same unit (tools.bench: this thread's CPU time)."""
     c20, c200 = cycles.get(20), cycles.get(200)
     out = {"cycle_20_over_pilot_step": round(c20["median"] / pilot["median"], 2) if c20 else None,
            "cycle_200_over_cycle_20": round(c200["median"] / c20["median"], 2) if c20 and c200 else None}
@@ -242,15 +350,29 @@ def ratios(pilot: dict, cycles: dict[int, dict]) -> dict:
 
 
 def measure(quick: bool = False) -> dict:
-    """The tools.bench figures: companion cycle (us) per AIS contact count over real MAVLink, and the ratios."""
+    """The tools.bench figures: the CPU cost of one control cycle of the node's code in this process per AIS
+    contact count (:func:`cycles_in_process`) and the goal ratios over the pilot step's CPU time (tools.bench's
+    step, this process, just before), and beside them ``over_mavlink``: the companion as its own process over
+    loopback MAVLink, paced (the stats file's cycle wall time, which leaves out the decoding)."""
+    from companion.kernels import compile_kernels
+    compile_kernels()
     pilot = pilot_step_us(300 if quick else 1000)
+    out: dict = {}
+    for n in (1, 20, 200):
+        r = cycles_in_process(n, 200 if quick else 1000)
+        out[str(n)] = {**r["cpu"], "wall": r["wall"], "step_in_cycle_cpu": r["step_cpu"], "mode": r["mode"]}
+    out["pilot_step_us"] = pilot
+    out["ratios"] = ratios(pilot["cpu"], {int(k): v for k, v in out.items() if k.isdigit()})
+    c20 = out["20"]
+    out["ratios"]["cycle_20_over_its_own_step"] = round(c20["median"] / c20["step_in_cycle_cpu"]["median"], 2)
+    out["ratios"]["step_20_contacts_over_pilot_step"] = round(c20["step_in_cycle_cpu"]["median"]
+                                                              / pilot["cpu"]["median"], 2)
     with tempfile.TemporaryDirectory() as tmp:
-        out: dict = {}
+        mav: dict = {}
         for n in (1, 20, 200):
             r = bench_one(n, 6.0 if quick else 20.0, 5.0, Path(tmp))
-            out[str(n)] = {"median": round(r["cycle_us"]["median"], 1), "p99": round(r["cycle_us"]["p99"], 1)}
-    out["pilot_step_us"] = pilot
-    out["ratios"] = ratios(pilot, {int(k): v for k, v in out.items() if k.isdigit()})
+            mav[str(n)] = {"median": round(r["cycle_us"]["median"], 1), "p99": round(r["cycle_us"]["p99"], 1)}
+    out["over_mavlink"] = mav
     return out
 
 
@@ -265,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         results = [bench_one(n, args.seconds, args.speedup, Path(tmp)) for n in args.contacts]
     cycles = {r["contacts"]: r["cycle_us"] for r in results}
-    out = ratios(pilot, cycles)
+    out = ratios(pilot, cycles)    # wall over wall, as the stats file gives the cycle
     if 20 in cycles:    # beside the goal: what of the cycle is the node's own, against a step paced like the cycle
         out["cycle_20_over_paced_step_20"] = round(cycles[20]["median"] / paced["median"], 2)
     print(json.dumps({"pilot_step_us": pilot, "paced_step_us": paced, "ratios": out, "results": results}, indent=2))

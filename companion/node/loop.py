@@ -17,6 +17,7 @@ import companion.link  # noqa: F401  (MAVLINK20=1 before pymavlink)
 
 import dataclasses
 import json
+import math
 import sys
 import time
 import traceback
@@ -92,6 +93,7 @@ class Node:
         self.last_output: PilotOutput | None = None
         self._next_heartbeat = -float("inf")
         self._telemetry_asked_at: float | None = None
+        self._goal_key, self._goal_ned = None, (0.0, 0.0)   # goal_ned_m's last conversion
         self._peer_disc = self.ls.peer_disc_radius_m or options.disc_radius_m
         self._peer_hull = self.ls.peer_hull_radius_m or options.hull_radius_m
         self.dispatcher = Dispatcher({
@@ -303,7 +305,12 @@ class Node:
         if self.own.home is None:
             return None
         latlon = self.mission.goal_latlon_deg(self.options.goal_latlon_deg)
-        return None if latlon is None else np.array(self.own.to_ned(*latlon))
+        if latlon is None:
+            return None
+        key = (self.own.home, latlon)
+        if self._goal_key != key:    # converted once per goal (and origin), not every cycle
+            self._goal_key, self._goal_ned = key, self.own.to_ned(*latlon)
+        return np.array(self._goal_ned)
 
     def control_step(self, t_s: float) -> PilotOutput | None:
         """One pilot step at autopilot time t_s and the command it gives (if the link is up)."""
@@ -357,8 +364,7 @@ class Node:
             self.log(f"pilot step works again after {self.stats.counters['pilot_error']} errors in all")
         self.last_output = out
         if self.link_ok:
-            self._command(out, eta, nu, [*obstacles, *shore],
-                          final_goal=goal if np.allclose(waypoint, goal) else None)
+            self._command(out, eta, nu, [*obstacles, *shore], final_goal=goal if _allclose(waypoint, goal) else None)
         self.stats.add_cycle(t_s, (time.perf_counter() - wall0) * 1e6)
         self.stats.record_step(out, previous, t_s)
         if out.mode != previous:
@@ -570,11 +576,16 @@ class Node:
         """Receive, dispatch and tick until ``duration_s`` (wall) passes or ``should_stop()``."""
         end = float("inf") if duration_s is None else self.clock() + duration_s
         while self.clock() < end and not should_stop():
-            for msg in self.link.poll():
-                self.handle(msg)
-            self.poll_ais()
-            self.tick()
+            self.serve()
             self.link.wait(0.02)
+
+    def serve(self) -> None:
+        """One pass of the receive loop, without waiting: every message readable now (a control step when own
+        telemetry makes one due), the direct AIS inputs, the wall-clock duties. tools.companion_bench times this."""
+        for msg in self.link.poll():
+            self.handle(msg)
+        self.poll_ais()
+        self.tick()
 
     def shutdown(self) -> None:
         """Hand control back: release RC channels, or the mode we took over from."""
@@ -611,3 +622,10 @@ class Node:
         tmp = path.with_suffix(path.suffix + ".tmp")
         tmp.write_text(json.dumps(self.stats_dict(), indent=1) + "\n")
         tmp.replace(path)
+
+
+def _allclose(a: np.ndarray, b: np.ndarray) -> bool:
+    """np.allclose(a, b) of two equal-length vectors (rtol 1e-5, atol 1e-8; equal infinities close, NaN never)
+    in plain floats: numpy's costs ~8 us, once per cycle."""
+    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) if math.isfinite(x) and math.isfinite(y) else x == y
+               for x, y in zip(a.tolist(), b.tolist()))

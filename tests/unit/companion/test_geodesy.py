@@ -45,3 +45,18 @@ def test_arrays_give_arrays_of_the_same_shape_and_values_as_scalars():
 def test_the_home_is_the_origin():
     assert ned_to_geodetic(0.0, 0.0) == pytest.approx((DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg), abs=1e-12)
     assert geodetic_to_ned(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg) == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_that_one_point_gives_pymap3ds_numbers_to_the_bit():
+    """The scalar path (home terms computed once) is pymap3d.geodetic2ned's arithmetic: bit for bit, over homes
+    (altitudes too) and points from metres to hundreds of kilometres away, and for numpy floats as for floats."""
+    import pymap3d
+    rng = np.random.default_rng(3)
+    for home in (DEFAULT_HOME, Home(59.9, 10.7, 12.5), Home(-0.001, -179.99, -3.0), Home(78.2, 15.6)):
+        for span_deg in (1e-4, 1e-2, 3.0):
+            for lat, lon in zip(home.lat_deg + rng.uniform(-span_deg, span_deg, 300),
+                                home.lon_deg + rng.uniform(-span_deg, span_deg, 300)):
+                n_ref, e_ref, _ = pymap3d.geodetic2ned(lat, lon, home.alt_m, home.lat_deg, home.lon_deg, home.alt_m)
+                for a, b in ((float(lat), float(lon)), (lat, lon)):
+                    n, e = geodetic_to_ned(a, b, home)
+                    assert type(n) is float and (n, e) == (float(n_ref), float(e_ref))

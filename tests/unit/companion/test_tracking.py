@@ -422,3 +422,31 @@ def test_that_a_teleport_faster_than_any_vessel_is_refused_and_never_restarts_th
     # 60 m away can be a vessel (an unlikely one: the innovation gate refuses it instead)
     assert tracker.update(_at("sysid:2", t_last + 1.0, [2.0 * t_last + 60.0, 0.0])) is False
     assert tracker.counters.gated == 1 and tracker.counters.implausible_jump == 3
+
+
+def test_that_the_filter_arithmetic_is_filterpys_predict_update_and_q_to_the_bit():
+    """predict_state / kalman_update / process_noise are filterpy's functions without their argument handling:
+    the same numbers, bit for bit, on random states, covariances, steps (either sign) and measurements of both sizes."""
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import predict, update
+
+    from companion.tracking import kalman_update, predict_state, process_noise, transition
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        L = rng.normal(size=(4, 4))
+        p = L @ L.T + 0.1 * np.eye(4)
+        x = rng.normal(size=4) * rng.choice([0.0, 1.0, 1e3], 4) if _ else np.full(4, -0.0)   # the sign of zero too
+        dt, q = float(rng.uniform(-3.0, 12.0)), float(rng.uniform(1e-4, 1.0))
+        q_ref = Q_continuous_white_noise(dim=2, dt=abs(dt), spectral_density=q, block_size=2, order_by_dim=False)
+        assert process_noise(dt, q).tobytes() == q_ref.tobytes()
+        xp_ref, pp_ref = predict(x, p, F=transition(dt), Q=q_ref)
+        xp, pp = predict_state(x, p, dt, q)
+        assert xp.tobytes() == xp_ref.tobytes() and pp.tobytes() == pp_ref.tobytes()
+        m = int(rng.choice([2, 4]))
+        h = np.eye(m, 4)
+        lr = rng.normal(size=(m, m))
+        r = lr @ lr.T + 0.5 * np.eye(m)
+        z = rng.normal(size=m) * 10.0
+        xu_ref, pu_ref = update(xp, pp, z, r, h)
+        xu, pu = kalman_update(xp, pp, z, r, h)
+        assert xu.tobytes() == xu_ref.tobytes() and pu.tobytes() == pu_ref.tobytes()

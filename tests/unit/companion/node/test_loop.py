@@ -656,3 +656,16 @@ def test_that_with_final_approach_an_unconstrained_last_stretch_is_the_autopilot
     ahead = ap.ais(235012345, 35.0, 0.0)
     sail(node, ap, clock, 5.0, 6.0, pos=(26.0, 0.0), extra=lambda t: [ap.heartbeat(GUIDED), ahead])
     assert not node.approach and len(link.of("SET_POSITION_TARGET_LOCAL_NED")) >= n_vel + 5
+
+
+def test_that_the_loops_allclose_is_numpys_on_random_near_far_and_non_finite_points():
+    from companion.node.loop import _allclose
+    rng = np.random.default_rng(4)
+    special = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e-9]
+    for _ in range(3000):
+        b = rng.normal(size=2) * rng.choice([1e-9, 1.0, 1e4])
+        a = b + rng.normal(size=2) * rng.choice([0.0, 1e-9, 1e-6, 1e-5, 1e-3]) * np.abs(b)
+        for v in (a, b):
+            if rng.random() < 0.2:
+                v[rng.integers(2)] = rng.choice(special)
+        assert _allclose(a, b) == np.allclose(a, b), (a, b)
