@@ -7,7 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.records import fast_init
 
+
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class Obstacle:
     """One obstacle in local NED.

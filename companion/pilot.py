@@ -27,6 +27,7 @@ from companion.obstacle import Obstacle, disc_separation_m
 from companion.zones import is_zone_ident
 from companion.settings import CompanionSettings
 from companion.vessel import VesselConfig, VesselModel
+from companion.records import fast_init
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,6 +68,7 @@ class PilotParams:
                    min(cruise, settings.guidance.max_speed_mps), env, Allocator(vessel.actuator, vessel.allocation))
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class PilotMemory:
     """What the pilot carries from one step to the next."""
@@ -78,8 +80,10 @@ class PilotMemory:
     announced: frozenset[str] = frozenset()                      # contacts already reported unavoidable
     escape_vel: np.ndarray | None = None                         # look-ahead escape held (2,), None: not escaping
     escape_fast: frozenset[str] = frozenset()                    # contacts the look-ahead counts as faster than us
+    allocation: AllocationResult | None = None                   # the last step's: its multiplier starts the next
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class PilotOutput:
     """One step's decision and diagnostics (NED unless stated; body frame for tau)."""
@@ -104,6 +108,7 @@ class PilotOutput:
     time_to_contact_s: float = math.inf  # least over the contacts (own present or desired velocity)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class VelocityPlan:
     """Steps 2.2-2.6 of Algorithm 1 for one vessel: the mode and what the QP needs."""
@@ -296,12 +301,12 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
     tau, tau_unsat = pd_feedback_linearization(params.model, eta, nu, eta_ref, omega, s.control)
     az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
-    alloc = params.allocator.allocate(tau, az_prev)
+    alloc = params.allocator.allocate(tau, az_prev, warm=memory.allocation)
     out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
     return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced, escape_vel,
-                            escape_fast)
+                            escape_fast, alloc)
 
 
 # The look-ahead escape (companion/guidance/escape.py): the hull as the pilot drives it, a nominal

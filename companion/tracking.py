@@ -57,6 +57,7 @@ from scipy.stats import chi2
 
 from companion.config import spec
 from companion.obstacle import Obstacle
+from companion.records import fast_init
 
 
 OWN_CARRY_MAX_S = 1.0   # s: the inside-our-hull check only for reports this close in time to our known position
@@ -101,6 +102,7 @@ class TrackingSettings:
                                     "report from another source (AIS_VESSEL): those are duplicates")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class Report:
     """One position report of one contact, in local NED at its source timestamp.

@@ -4,7 +4,7 @@
 
 Keys: qp_us.<backend>.<k>.{median,p99} (decentralized eq. 11 with k obstacle rows),
 centralized_us.<backend>.<N>.{median,p99}, allocation_us.{median,p99} (one call on the inputs
-the pilot gave it in paper Case 2), allocation_random_walk_us (a random walk of mostly
+the pilot gave it in paper Case 2, warm-started from the replay's previous call as the pilot does), allocation_random_walk_us (a random walk of mostly
 saturated tau, the hard end), step_us.{median,p99} (one vessel's whole pilot step),
 realtime_factor_case2, and, when their tools are present, companion_cycle_us.<contacts>.{median,p99}
 (this thread's CPU time of one control cycle of the node's code in this process, tools.companion_bench.
@@ -106,8 +106,8 @@ class PreviousAllocator:
     def __init__(self, actuators, settings):
         self.actuators, self.settings = actuators, replace(settings, slack_weight=1.0e6)
 
-    def allocate(self, tau_body, azimuth_prev_rad):
-        return allocation_sqp.allocate(self.actuators, self.settings, tau_body, azimuth_prev_rad)
+    def allocate(self, tau_body, azimuth_prev_rad, warm=None):
+        return allocation_sqp.allocate(self.actuators, self.settings, tau_body, azimuth_prev_rad)   # no warm start
 
 
 @contextlib.contextmanager
@@ -130,10 +130,10 @@ def bench_allocation(n: int, rng, make=allocation.Allocator) -> dict:
     alloc = make(vc.actuator, vc.allocation)
     az = np.zeros(len(vc.actuator))
     taus = np.cumsum(rng.normal(0, 0.15, (n, 3)), axis=0).clip(-2, 2)  # a slowly varying command
-    samples = []
+    samples, r = [], None
     for tau in taus:
         t0 = time.perf_counter()
-        r = alloc.allocate(tau, az)
+        r = alloc.allocate(tau, az, warm=r)     # as the pilot calls it: from its previous call's result
         samples.append((time.perf_counter() - t0) * 1e6)
         az = r.azimuth_rad
     return _stats(samples)
@@ -201,10 +201,10 @@ def case2(make=allocation.Allocator, settings=None) -> tuple[dict, dict]:
     alloc = make(vc.actuator, vc.allocation)
     samples, cpu = [], []
     for outs in res.outputs.values():
-        az = np.zeros(len(vc.actuator))
+        az, warm = np.zeros(len(vc.actuator)), None
         for o in outs:
             c0, t0 = time.thread_time_ns(), time.perf_counter()
-            alloc.allocate(o.tau_body, az)
+            warm = alloc.allocate(o.tau_body, az, warm=warm)    # warm-started from the replay's previous call
             samples.append((time.perf_counter() - t0) * 1e6)
             cpu.append((time.thread_time_ns() - c0) * 1e-3)
             az = o.allocation.azimuth_rad

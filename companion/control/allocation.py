@@ -52,6 +52,7 @@ import numba
 import numpy as np
 
 from companion.actuators import Actuator, AllocationSettings, force_map, thrust_direction
+from companion.records import fast_init
 
 #: f_ref of the azimuth stand-in as a fraction of the largest force magnitude. Measured on 60
 #: random attainable tau for Cybership II against a brute-force optimum of the paper's J
@@ -73,6 +74,7 @@ MAX_MULTIPLIER = 1.0e4
 LS_RUNGS = 2
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class AllocationResult:
     """One allocation; p = number of actuators.
@@ -90,6 +92,8 @@ class AllocationResult:
     status: str
     iterations: int
     solve_us: float
+    multiplier: np.ndarray | None = None   # (3,) the best pattern's multiplier of tau (the next call's warm start)
+    sign_pattern: int = -1                 # its force signs, bit i set: azimuth i pulls (-1: none)
 
 
 def allocation_cost(actuators: tuple[Actuator, ...], settings: AllocationSettings, force_n: np.ndarray,
@@ -186,20 +190,32 @@ class Allocator:
                     * f / _load_ref_n(a)
         return J
 
-    def allocate(self, tau_body: np.ndarray, azimuth_prev_rad: np.ndarray) -> AllocationResult:
+    def allocate(self, tau_body: np.ndarray, azimuth_prev_rad: np.ndarray,
+                 warm: AllocationResult | None = None) -> AllocationResult:
         """Forces and azimuths for tau_body (3,) [X N, Y N, N N m], each azimuth within
         ``max_azimuth_step_deg`` of azimuth_prev_rad (p,, actuator order) and within its range.
 
-        Never raises on numbers: non-finite input gives zero forces and status "failed".
+        ``warm``: the previous call's result (the pilot's last step): its multiplier and sign pattern start the
+        ascents, which for a slowly varying tau then need a step or two (the answer is the same optimum, to the
+        dual tolerance). Never raises on numbers: non-finite input gives zero forces and status "failed".
         """
         t0 = time.perf_counter()
         tau = np.asarray(tau_body, dtype=float)
         prev = np.asarray(azimuth_prev_rad, dtype=float)
         if tau.shape != (3,) or prev.shape != (self.p,):
             raise ValueError(f"tau_body must be (3,) and azimuth_prev_rad ({self.p},), got {tau.shape} and {prev.shape}")
-        force, azimuth, achieved, residual, ok, iterations = _allocate_packed(tau, prev, *self._packed)
-        return AllocationResult(force, azimuth, achieved, residual, "optimal" if ok else "failed",
-                                iterations, (time.perf_counter() - t0) * 1e6)
+        if warm is None or warm.sign_pattern < 0:
+            start, pattern = _NO_WARM, -1
+        else:
+            start, pattern = warm.multiplier, warm.sign_pattern
+        out, ok, iterations, pattern = _allocate_packed(tau, prev, start, pattern, *self._packed)
+        p = self.p
+        return AllocationResult(out[:p], out[p:2 * p], out[2 * p:2 * p + 3], out[2 * p + 3:2 * p + 6],
+                                "optimal" if ok else "failed", iterations, (time.perf_counter() - t0) * 1e6,
+                                out[2 * p + 6:], pattern)
+
+
+_NO_WARM = np.zeros(3)
 
 
 @functools.lru_cache(maxsize=16)
@@ -411,15 +427,23 @@ def _ascend(lam, tau, signs, lo, hi, B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_l
 
 
 @numba.njit(cache=True)
-def _allocate_packed(tau, prev, idx, flat, r, m):  # pragma: no cover (compiled)
+def _allocate_packed(tau, prev, warm, warm_pattern, idx, flat, r, m):  # pragma: no cover (compiled)
     """_allocate with its constants unpacked from Allocator._packed (views, same values), and the residual
-    tau - achieved: (force, azimuth, achieved, residual, ok, Newton steps)."""
+    tau - achieved: (out, ok, Newton steps, pattern), out = [force (p), azimuth (p), achieved (3), residual (3),
+    multiplier (3)] in one array (numba boxes each array it returns, ~0.4 us apiece)."""
     (az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all, B, w_az, f_pos, f_neg,
      kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound) = _unpack(idx, flat, r, m)
-    force, azimuth, achieved, ok, steps = _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv,
-                                                    T0t_pinv, lo_all, hi_all, w_all, B, w_az, f_pos, f_neg, kappa, t,
-                                                    w_fx, fx_lo, fx_hi, inv_2w, cost_bound)
-    return force, azimuth, achieved, tau - achieved, ok, steps
+    force, azimuth, achieved, ok, steps, lam, pattern = _allocate(
+        tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all, B, w_az,
+        f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound, warm, warm_pattern)
+    p = r + m
+    out = np.empty(2 * p + 9)
+    out[:p] = force
+    out[p:2 * p] = azimuth
+    out[2 * p:2 * p + 3] = achieved
+    out[2 * p + 3:2 * p + 6] = tau - achieved
+    out[2 * p + 6:] = lam
+    return out, ok, steps, pattern
 
 
 @numba.njit(cache=True)
@@ -465,9 +489,11 @@ def _unpack(idx, flat, r, m):  # pragma: no cover (compiled)
 
 @numba.njit(cache=True)
 def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t_pinv, lo_all, hi_all, w_all,
-              B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound):
+              B, w_az, f_pos, f_neg, kappa, t, w_fx, fx_lo, fx_hi, inv_2w, cost_bound, warm, warm_pattern):
     """The whole call: this call's wedges, the start, the 2^r ascents, the best pattern, outputs
-    in actuator order. Returns (force (p,), azimuth (p,), achieved tau (3,), ok, Newton steps)."""
+    in actuator order. ``warm`` (3,), ``warm_pattern`` (>= 0; -1: none): a previous call's best multiplier and
+    sign pattern, the start and the first pattern instead of the clipped least-norm ones. Returns (force (p,),
+    azimuth (p,), achieved tau (3,), ok, Newton steps, the best multiplier (3,), its pattern (-1: none))."""
     r, m = B.shape[0], t.shape[0]
     p = r + m
     force, azimuth, achieved = np.zeros(p), np.zeros(p), np.zeros(3)
@@ -485,7 +511,7 @@ def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t
         for i in range(r):
             a = prev[az_index[i]]
             azimuth[az_index[i]] = min(max(a if np.isfinite(a) else 0.0, az_lo[i]), az_hi[i])
-        return force, azimuth, achieved, False, 0
+        return force, azimuth, achieved, False, 0, np.zeros(3), -1
     # start: the multiplier that prices the clipped least-norm forces at zero azimuth
     # (lam0 = pinv(T0') dJ/df), and first the sign pattern of those forces
     lam0 = np.zeros(3)
@@ -498,6 +524,13 @@ def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t
             lam0[k] += T0t_pinv[k, i] * c0
         if i < r and f0 < 0.0:
             first |= 1 << i
+    init = lam0.copy()
+    warmed = warm_pattern >= 0 and warm_pattern < 2 ** r and np.isfinite(warm[0]) and np.isfinite(warm[1]) \
+        and np.isfinite(warm[2])
+    if warmed:
+        init[:] = warm
+        first = warm_pattern
+    best_pattern = -1
     best = np.inf
     best_az, best_th, best_fx = np.zeros(r), np.zeros(r), np.zeros(m)
     f_az, th, f_fx = np.zeros(r), np.zeros(r), np.zeros(m)
@@ -512,7 +545,7 @@ def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t
         inv = 0.5 / EXACT_WEIGHT if stage == 0 else inv_2w
         # every pattern starts from the best pattern's multiplier so far (lam0 until there is
         # one): there its dual value is often already past the best optimum, pruning it at once
-        start[:] = lam0
+        start[:] = init
         for k in range(2 ** r):
             pattern = first ^ k
             usable = True
@@ -530,6 +563,14 @@ def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t
                                                    fx_lo, fx_hi, inv, min(best, cost_bound), f_az, th, f_fx, work,
                                                    MAX_MULTIPLIER)
                 steps += n
+                if not converged and not pruned and warmed:
+                    # a warm start far from this pattern's optimum (a least-squares multiplier, a jump of
+                    # tau) can run off before it gets there: that says nothing about reach; from the cold start
+                    lam[:] = lam0
+                    _v, converged, pruned, n = _ascend(lam, tau, signs, lo, hi, B, w_az, f_pos, f_neg, kappa, t,
+                                                       w_fx, fx_lo, fx_hi, inv, min(best, cost_bound), f_az, th,
+                                                       f_fx, work, MAX_MULTIPLIER)
+                    steps += n
             else:
                 # Out of reach: the least-squares compromise at the slack weight; where that
                 # ascent fails (seen for tau far out of reach), again up a ladder of weights (x10 a
@@ -557,6 +598,7 @@ def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t
             J = _primal(tau, f_az, th, f_fx, B, w_az, kappa, t, w_fx, inv)
             if J < best:
                 best = J
+                best_pattern = pattern
                 start[:] = lam
                 best_az[:] = f_az
                 best_th[:] = th
@@ -573,7 +615,7 @@ def _allocate(tau, prev, az_index, fixed_index, az_lo, az_hi, turn, T0_pinv, T0t
         force[fixed_index[i]] = best_fx[i]
         for k in range(3):
             achieved[k] += t[i, k] * best_fx[i]
-    return force, azimuth, achieved, ok, steps
+    return force, azimuth, achieved, ok, steps, start.copy(), best_pattern
 
 
 __all__ = ["AllocationResult", "Allocator", "allocate", "allocation_cost", "allocator", "standin_cost"]

@@ -66,11 +66,12 @@ def pd_feedback_linearization(model: VesselModel, eta: np.ndarray, nu: np.ndarra
     """
     lim = settings.tau_max
     # compiled: the Python version of these few flops cost 5 us a call, as much as an avoidance QP
-    return _pd_fl(model.coeffs, model.M, eta, nu, eta_ref, float(omega_radps), float(settings.zeta),
-                  float(lim[0]), float(lim[1]), float(lim[2]),
-                  _ZERO3 if eta_ref_dot is None else np.asarray(eta_ref_dot, dtype=float),
-                  _ZERO3 if eta_ref_ddot is None else np.asarray(eta_ref_ddot, dtype=float),
-                  _ZERO3 if b_ned is None else np.asarray(b_ned, dtype=float))
+    out = _pd_fl(model.coeffs, model.M, eta, nu, eta_ref, float(omega_radps), float(settings.zeta),
+                 float(lim[0]), float(lim[1]), float(lim[2]),
+                 _ZERO3 if eta_ref_dot is None else np.asarray(eta_ref_dot, dtype=float),
+                 _ZERO3 if eta_ref_ddot is None else np.asarray(eta_ref_ddot, dtype=float),
+                 _ZERO3 if b_ned is None else np.asarray(b_ned, dtype=float))
+    return out[:3], out[3:]
 
 
 _ZERO3 = np.zeros(3)     # never written (writeable: a read-only array would be another compiled signature)
@@ -79,7 +80,7 @@ _ZERO3 = np.zeros(3)     # never written (writeable: a read-only array would be 
 @numba.njit(cache=True)
 def _pd_fl(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, eta_ref_dot, eta_ref_ddot,
            b_ned):  # pragma: no cover (compiled)
-    """Eq. 4 for :func:`pd_feedback_linearization`: (tau_sat (3,), tau_unsat (3,)). A missing eta_ref_dot,
+    """Eq. 4 for :func:`pd_feedback_linearization`: [tau_sat (3), tau_unsat (3)] (6,). A missing eta_ref_dot,
     eta_ref_ddot or b_ned is zeros (x - 0.0 and x + 0.0 are x)."""
     psi = eta[2]
     if math.isinf(psi) or math.isinf(eta[2] - eta_ref[2]):
@@ -111,8 +112,9 @@ def _pd_fl(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, eta_ref_d
     tau[0] -= cm * b_ned[0] - sm * b_ned[1]
     tau[1] -= sm * b_ned[0] + cm * b_ned[1]
     tau[2] -= b_ned[2]
-    sat = np.empty(3)
-    sat[0] = min(max(tau[0], -lim0), lim0)
-    sat[1] = min(max(tau[1], -lim1), lim1)
-    sat[2] = min(max(tau[2], -lim2), lim2)
-    return sat, tau
+    out = np.empty(6)                              # one array: numba boxes each array it returns (~0.4 us)
+    out[0] = min(max(tau[0], -lim0), lim0)
+    out[1] = min(max(tau[1], -lim1), lim1)
+    out[2] = min(max(tau[2], -lim2), lim2)
+    out[3:] = tau
+    return out

@@ -29,6 +29,7 @@ from companion.guidance import cone_kernel
 from companion.obstacle import Obstacle
 from companion.qp import Backend, solve_qp
 from companion.zones import is_zone_ident
+from companion.records import fast_init
 
 # Unit normals of the speed-limit octagon; its inscribed circle has radius v_max.
 _OCT = np.array([[math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)] for k in range(8)])
@@ -36,6 +37,7 @@ _FALLBACK_SLACK_WEIGHT = 1.0e4
 _H = 2.0 * np.eye(2)      # Hessian of ||V - U||^2
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class AvoidanceResult:
     """V (2,) in NED m/s, the QP status, whether the slack fallback answered, and timing."""
@@ -431,6 +433,7 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
     return cands[best].copy(), best_sep
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class ConeAvoidance:
     """The velocity-obstacle answer: the QP result, each contact's kept side, the contacts for

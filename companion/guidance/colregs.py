@@ -37,6 +37,7 @@ from companion.config import spec
 from companion.guidance.risk import time_to_contact_s
 from companion.obstacle import Obstacle
 from companion.geometry import rotate, wrap_pi
+from companion.records import fast_init
 
 Role = Literal["none", "head_on", "give_way", "stand_on", "stand_on_acting", "overtaking", "overtaken"]
 """Own vessel's role toward one contact.
@@ -87,6 +88,7 @@ class ColregsSettings:
             raise ValueError("min_alteration_deg must not exceed max_alteration_deg")
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ContactMemory:
     """What assess remembers of one contact: the latched role, when it began (s), the CPA
@@ -98,6 +100,7 @@ class ContactMemory:
     acting: bool = False
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ColregsMemory:
     """Per-ident contact memory (read-only mapping; assess returns a new one)."""

@@ -138,6 +138,55 @@ def test_it_is_the_global_optimum_of_its_cost_against_a_brute_force_grid_and_mee
     assert attainable >= 30
 
 
+def test_a_warm_start_from_any_previous_result_is_still_the_global_optimum_and_the_cold_answer():
+    """The pilot starts each call from its last call's multiplier and sign pattern. From a start that is near
+    (the previous tau of a sweep), far (another corner of the grid) or out of reach (an unattainable tau's
+    least-squares multiplier), the answer is the brute-force grid's optimum and the cold start's, to 1e-9."""
+    rng = np.random.default_rng(12)
+    allocator = Allocator(ACTS, WIDE)
+    far = allocator.allocate(np.array([3.0, -2.5, 1.5]), np.zeros(3))      # out of reach: least squares
+    assert np.linalg.norm(far.residual) > 0.1 and far.sign_pattern >= 0
+    previous = None
+    steps_cold = steps_warm = 0
+    for k, tau in enumerate(TAU_GRID):
+        cold = allocator.allocate(tau, np.zeros(3))
+        starts = [previous, far, allocator.allocate(TAU_GRID[rng.integers(len(TAU_GRID))], np.zeros(3))]
+        for warm in starts:
+            res = allocator.allocate(tau, np.zeros(3), warm=warm)
+            assert res.status == "optimal"
+            assert_within_bounds(res, np.zeros(3), step=AZ_MAX)
+            J_cold = standin_cost(ACTS, WIDE, cold.force_n, cold.azimuth_rad)
+            J = standin_cost(ACTS, WIDE, res.force_n, res.azimuth_rad)
+            assert abs(J - J_cold) <= 1e-9 * max(1.0, J_cold)
+            np.testing.assert_allclose(res.residual, cold.residual, atol=1e-9)
+            if k % 6 == 0 and np.linalg.norm(cold.residual) < 1e-9:      # a third of them against the grid
+                assert J <= brute_force(tau) + 1e-6
+        previous = cold
+    # on a slowly varying tau (the pilot's), the previous call's start saves Newton steps
+    tau, az, warm = np.array([0.5, 0.1, 0.05]), np.zeros(3), None
+    for _ in range(200):
+        tau = tau + rng.normal(0.0, 0.01, 3)
+        cold = allocator.allocate(tau, az)
+        warm = allocator.allocate(tau, az, warm=warm)
+        np.testing.assert_allclose(warm.force_n, cold.force_n, atol=1e-9)
+        np.testing.assert_allclose(warm.azimuth_rad, cold.azimuth_rad, atol=1e-9)
+        steps_cold, steps_warm = steps_cold + cold.iterations, steps_warm + warm.iterations
+        az = cold.azimuth_rad
+    assert steps_warm < 0.8 * steps_cold
+
+
+def test_a_warm_start_that_is_not_finite_or_has_no_pattern_is_a_cold_start():
+    allocator = Allocator(ACTS, SETTINGS)
+    tau = np.array([0.8, -0.2, 0.1])
+    cold = allocator.allocate(tau, np.zeros(3))
+    failed = allocator.allocate(np.array([np.nan, 0.0, 0.0]), np.zeros(3))
+    assert failed.sign_pattern == -1
+    bad = replace(cold, multiplier=np.array([np.inf, 0.0, 0.0]))
+    for warm in (failed, bad):
+        res = allocator.allocate(tau, np.zeros(3), warm=warm)
+        assert res.force_n.tobytes() == cold.force_n.tobytes() and res.iterations == cold.iterations
+
+
 def test_the_stand_in_is_convex_along_segments_of_force_vectors():
     # 2 q (1 - cos theta) |f| / f_ref = 2 q (|F| - F_x) / f_ref for f > 0: midpoint convexity.
     rng = np.random.default_rng(4)

@@ -1,0 +1,98 @@
+"""fast_init: the same frozen dataclass, a cheaper constructor."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from companion.control.allocation import AllocationResult
+from companion.guidance.avoidance import AvoidanceResult, ConeAvoidance
+from companion.guidance.colregs import ColregsMemory, ContactMemory
+from companion.obstacle import Obstacle
+from companion.pilot import PilotMemory, PilotOutput, VelocityPlan
+from companion.records import fast_init
+from companion.tracking import Report
+
+RECORDS = (AllocationResult, AvoidanceResult, ConeAvoidance, ColregsMemory, ContactMemory, Obstacle, PilotMemory,
+           PilotOutput, Report, VelocityPlan)
+
+
+@fast_init
+@dataclass(frozen=True, slots=True, eq=False)
+class _Sample:
+    a: int
+    b: list = field(default_factory=list)
+    c: str = "c"
+    d: float = field(default=1.5, kw_only=True)
+    seen: list = field(default_factory=list, kw_only=True)
+
+    def __post_init__(self):
+        self.seen.append(self.a)
+
+
+def _state(obj) -> dict:
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+
+
+def _as_generated(cls, *args, **kwargs):
+    obj = object.__new__(cls)
+    cls.__dataclass_init__(obj, *args, **kwargs)
+    return obj
+
+
+def test_that_arguments_defaults_factories_keywords_and_post_init_are_those_of_the_generated_init():
+    for args, kwargs in (((1,), {}), ((1, [2], "x"), {"d": 3.0}), ((), {"a": 4, "c": "y", "seen": [9]})):
+        fast, gen = _Sample(*args, **kwargs), _as_generated(_Sample, *args, **kwargs)
+        assert _state(fast) == _state(gen)
+    x, y = _Sample(1), _Sample(1)
+    assert x.b is not y.b and x.b == []                  # a fresh default per instance
+    assert _Sample(5).seen == [5]                        # __post_init__ ran
+    with pytest.raises(TypeError):
+        _Sample(1, [], "c", 2.0)                          # d is keyword-only
+    with pytest.raises(TypeError):
+        _Sample()                                         # a is required
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        x.a = 2
+    assert dataclasses.replace(x, c="z").c == "z" and dataclasses.replace(x, c="z").a == 1
+
+
+def test_that_every_record_of_the_step_keeps_its_signature_and_stays_frozen():
+    import inspect
+
+    def params(fn):
+        return [(p.name, p.kind, p.default is inspect.Parameter.empty) for p in inspect.signature(fn).parameters.values()]
+    for cls in RECORDS:
+        assert params(cls.__init__) == params(cls.__dataclass_init__), cls
+        assert "__slots__" in cls.__dict__ and cls.__dataclass_params__.frozen
+    ob = Obstacle("a", np.zeros(2), np.ones(2), 3.5, 2.0)
+    assert _state(ob) == {"ident": "a", "pos_ned_m": ob.pos_ned_m, "vel_ned_mps": ob.vel_ned_mps,
+                          "disc_radius_m": 3.5, "hull_radius_m": 2.0, "pos_sigma_m": 0.0}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ob.disc_radius_m = 1.0
+    mem = ColregsMemory({"a": ContactMemory("give_way", 1.0, 5.0)})
+    assert mem == _as_generated(ColregsMemory, {"a": ContactMemory("give_way", 1.0, 5.0)})
+    with pytest.raises(TypeError):
+        mem.contacts["b"] = None                          # its __post_init__ made the mapping read-only
+    assert PilotMemory().mode == "free" and PilotMemory().sides == {}
+
+
+def test_that_classes_it_cannot_handle_are_refused():
+    @dataclass(frozen=True)
+    class NoSlots:
+        a: int
+
+    @dataclass(slots=True)
+    class NotFrozen:
+        a: int
+
+    @dataclass(frozen=True, slots=True)
+    class HiddenField:
+        a: int
+        b: int = field(default=0, init=False)
+    for cls in (NoSlots, NotFrozen, HiddenField):
+        with pytest.raises(TypeError):
+            fast_init(cls)
+
