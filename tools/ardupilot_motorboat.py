@@ -117,7 +117,7 @@ def run_motorboat(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
                   quiet: bool = False, companion: bool = True) -> dict:
     """One run; writes and returns summary.json's object (the schema of every driver, plus ``sitl.ardupilot``)."""
     from tools.sitl import (ais_port_for, free_legs, port_free, read_stats, run_result, spawn, stop_all,
-                            summarize_sitl, wait_listening)
+                            stops_held, summarize_sitl, wait_listening)
 
     scenario = load_scenario(scenario_path)
     config = config or MOTORBOAT_CONFIG
@@ -203,10 +203,11 @@ def run_motorboat(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     except RuntimeError as exc:
         failed = str(exc)
     finally:
-        if gcs is not None:
-            gcs.close()
-        stop_all(list(reversed(procs)))
-        shutil.rmtree(tmp, ignore_errors=True)
+        with stops_held():
+            if gcs is not None:
+                gcs.close()
+            stop_all(list(reversed(procs)))
+            shutil.rmtree(tmp, ignore_errors=True)
     wall = time.monotonic() - t0
     _, traffic = read_traffic_truth(traffic_truth)
     rows = truth_rows(scenario, own.name, gcs.own if gcs else [], traffic, duration)

@@ -21,6 +21,7 @@ process to that running viewer too, as one live recording. Exit codes: 0 ran (se
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -86,30 +87,44 @@ def free_base_port(n_vessels: int, tries: int = 200) -> int:
 
 
 class _StopRequest:
-    """SIGINT / SIGTERM as KeyboardInterrupt, held back while :func:`spawn` starts a process.
+    """SIGINT / SIGTERM as KeyboardInterrupt, held back while :func:`spawn` starts a process and while a run
+    stops its processes (:func:`stops_held`).
 
     A stop taken inside ``subprocess.Popen`` (after the fork, before it returns) lost the child, which
     outlived the run. Blocking the signals there instead is inherited by the child (the mask survives exec),
-    which then ignores the SIGTERM that should stop it; so the handler only notes the signal while a spawn is
-    under way, and the spawn raises it once the child is in its caller's list."""
+    which then ignores the SIGTERM that should stop it; so the handler only notes the signal while held, and it
+    is raised once the hold ends (the child in its caller's list, the clean-up done)."""
 
     def __init__(self) -> None:
-        self.spawning = 0
+        self.holding = 0
         self.pending: int | None = None
 
     def handler(self, signum: int, frame) -> None:
-        if self.spawning:
+        if self.holding:
             self.pending = signum
             return
         raise KeyboardInterrupt
 
     def raise_pending(self) -> None:
-        if self.pending is not None and not self.spawning:
+        if self.pending is not None and not self.holding:
             self.pending = None
             raise KeyboardInterrupt
 
 
 _STOP = _StopRequest()
+
+
+@contextlib.contextmanager
+def stops_held():
+    """A block that a stop signal does not cut short: noted inside, raised as KeyboardInterrupt after it. A
+    run's clean-up runs so: a second Ctrl-C or SIGTERM in it used to abort it and leave sim_bridge and an
+    ArduRover running (SITL ignores SIGTERM while it waits for JSON physics), with "all processes stopped" said."""
+    _STOP.holding += 1
+    try:
+        yield
+    finally:
+        _STOP.holding -= 1
+    _STOP.raise_pending()
 
 
 def install_stop_handlers() -> None:
@@ -124,17 +139,15 @@ def spawn(cmd: Sequence[str], log_path: Path, cwd: Path = REPO_ROOT, env: dict[s
     """Start a process in its own process group, stdout and stderr to ``log_path``; ``env`` is added
     to this process's environment. ``into``: the caller's list of what it must stop, appended to before a
     stop signal taken meanwhile is raised (with :func:`install_stop_handlers`)."""
-    log = log_path.open("wb")
-    _STOP.spawning += 1
-    try:
-        p = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=cwd, stdin=subprocess.DEVNULL,
-                             start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
-        if into is not None:
-            into.append(p)
-    finally:
-        log.close()
-        _STOP.spawning -= 1
-    _STOP.raise_pending()
+    with stops_held():
+        log = log_path.open("wb")
+        try:
+            p = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=cwd, stdin=subprocess.DEVNULL,
+                                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
+            if into is not None:
+                into.append(p)
+        finally:
+            log.close()
     return p
 
 
@@ -412,10 +425,11 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
                 break
             time.sleep(0.1)
     finally:
-        router_cpu = {name: cpu_seconds(p.pid) for name, p in routers.items()}
-        # companions first (they write their stats and recordings while the link is up), then the routers
-        stop_all([*companions, *routers.values(), *procs[:1]])
-        stop_all([p for p in started if p.poll() is None])
+        with stops_held():
+            router_cpu = {name: cpu_seconds(p.pid) for name, p in routers.items()}
+            # companions first (they write their stats and recordings while the link is up), then the routers
+            stop_all([*companions, *routers.values(), *procs[:1]])
+            stop_all([p for p in started if p.poll() is None])
     wall = time.monotonic() - t0
     reader.read()
     stats = {name: read_stats(p) for name, p in stats_paths.items()}
@@ -654,18 +668,19 @@ def run_ardupilot(scenario_path: Path, out_dir: Path, *, binary: Path, speedup: 
     except RuntimeError as exc:
         failed = str(exc)
     finally:
-        stop_all(comps)
-        for g in gcs:
-            g.close()
-        stop_all([*rovers, *procs[:1]])
-        stop_all([p for p in started if p.poll() is None])
-        if keep_logs:
-            for v, tmp in zip(ctrl, tmp_dirs):
-                logs = sorted(Path(tmp).glob("logs/*.BIN"), key=lambda f: f.stat().st_mtime)
-                if logs:
-                    _shutil.copy(logs[-1], out_dir / f"ardurover-{v.name}.BIN")
-        for tmp in tmp_dirs:
-            _shutil.rmtree(tmp, ignore_errors=True)
+        with stops_held():
+            stop_all(comps)
+            for g in gcs:
+                g.close()
+            stop_all([*rovers, *procs[:1]])
+            stop_all([p for p in started if p.poll() is None])
+            if keep_logs:
+                for v, tmp in zip(ctrl, tmp_dirs):
+                    logs = sorted(Path(tmp).glob("logs/*.BIN"), key=lambda f: f.stat().st_mtime)
+                    if logs:
+                        _shutil.copy(logs[-1], out_dir / f"ardurover-{v.name}.BIN")
+            for tmp in tmp_dirs:
+                _shutil.rmtree(tmp, ignore_errors=True)
     wall = time.monotonic() - t0
     reader.read()
     release = (reader.header or {}).get("release_t_s", 0.0) or 0.0

@@ -73,3 +73,18 @@ def test_that_a_stop_signal_outside_a_spawn_raises_keyboard_interrupt_at_once(si
         os.kill(os.getpid(), sig)
         time.sleep(5.0)
     assert sitl._STOP.pending is None
+
+
+def test_that_a_stop_signal_inside_a_held_block_is_raised_only_after_the_block_has_run_to_its_end(stop_handlers):
+    """A run's clean-up is such a block: a second SIGTERM in it used to cut it short (sim_bridge and an
+    ArduRover left running, their temp dirs kept)."""
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with sitl.stops_held():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)        # the handler runs here: noted only
+            done.append("first")
+            with sitl.stops_held():   # nested (a spawn inside a clean-up): still held at its end
+                pass
+            done.append("second")
+    assert done == ["first", "second"] and sitl._STOP.pending is None
