@@ -79,12 +79,11 @@ def test_that_a_stop_signal_inside_a_held_block_is_raised_only_after_the_block_h
     """A run's clean-up is such a block: a second SIGTERM in it used to cut it short (sim_bridge and an
     ArduRover left running, their temp dirs kept)."""
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with sitl.stops_held():
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(0.05)        # the handler runs here: noted only
-            done.append("first")
-            with sitl.stops_held():   # nested (a spawn inside a clean-up): still held at its end
-                pass
-            done.append("second")
+    with pytest.raises(KeyboardInterrupt), sitl.stops_held():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)        # the handler runs here: noted only
+        done.append("first")
+        with sitl.stops_held():   # nested (a spawn inside a clean-up): still held at its end
+            pass
+        done.append("second")
     assert done == ["first", "second"] and sitl._STOP.pending is None
