@@ -347,13 +347,17 @@ def test_that_without_direct_ais_a_starved_contact_is_reported_and_held_and_auto
 def test_that_without_direct_ais_and_a_gcs_from_the_start_the_companion_says_what_it_misses(tmp_path):
     """The GCS asks first from the start: if it wins every AIS update the companion never has a contact, so
     all it can say is that AIS_VESSEL is quiet while the autopilot has AIS (the encounter is then not
-    avoided); if it wins only some, the silences are reported."""
+    avoided); if it wins only some, the silences are reported; if it wins none (the companion, up before the
+    traffic starts, asks AIS_VESSEL at 10 Hz too: 0 of 74 to the GCS in one run), there is nothing to miss."""
     f = run_encounter(tmp_path, _instance(22), with_ais=False)
-    assert f["gcs_ais_vessel"] > 0, f
     # Which channel wins each update varies from run to run (0 of 71 in one run, 25 of 77 in another).
     if f["companion_ais_vessel"] == 0:     # nothing to miss: only the quiet notice can be said
+        assert f["gcs_ais_vessel"] > 0, f
         assert f["starvation"]["quiet_events"] >= 1, f
         assert any(t.startswith("COLAV no AIS_VESSEL in 60 s") for t in f["texts"]), f
+    elif f["gcs_ais_vessel"] == 0:         # the companion had every update: nothing said, the encounter passed
+        assert f["starvation"]["events"] == 0 and f["starvation"]["quiet_events"] == 0, f
+        assert f["least_true_disc_separation_m"] >= 0.0 and f["handbacks"] == f["takeovers"], f
     else:                                  # a thinned feed: its silences are reported, no hand-back while near
         assert f["starvation"]["events"] >= 1, f
         assert f["handbacks_while_near"] == 0, f
