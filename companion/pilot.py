@@ -144,7 +144,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     """Mode (with hysteresis), U, the rule layer's U' and the obstacles in range."""
     g = params.settings.guidance
     pos = eta[:2]
-    many = len(obstacles) >= VECTOR_MIN_CONTACTS
+    many = len(obstacles) >= SCREEN_MIN_CONTACTS
     stacked = None
     if many:
         in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
@@ -190,6 +190,9 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
 # numpy and math, so every decision taken on a hypot (in range, nearest) is re-taken by the scalar
 # code wherever the array value lies within _TIE of the threshold.
 VECTOR_MIN_CONTACTS = 12
+# The range screen's own threshold: one disc separation per contact in Python is cheaper than its ~12 numpy
+# calls up to about 60 contacts (same answers by construction; 15 vs 25 us at 20 contacts, session 12).
+SCREEN_MIN_CONTACTS = 40
 _TIE = 1e-9
 
 

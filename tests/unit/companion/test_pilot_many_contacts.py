@@ -47,6 +47,7 @@ def _steps(params, obs, n=3):
 
 def _scalar(monkeypatch):
     monkeypatch.setattr(pilot, "VECTOR_MIN_CONTACTS", 10**9)
+    monkeypatch.setattr(pilot, "SCREEN_MIN_CONTACTS", 10**9)
     monkeypatch.setattr(colregs, "_VECTOR_MIN_CONTACTS", 10**9)
     monkeypatch.setattr(avoidance, "VECTOR_MIN_CONTACTS", 10**9)
 
