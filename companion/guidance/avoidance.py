@@ -447,6 +447,7 @@ class ConeAvoidance:
 
 COMPILED_CONES = True    # avoid_cones with the planar backend: the compiled twin of its loop (cone_kernel)
 _SIDE_NAMES: tuple[Side, Side] = ("port", "starboard")
+_SIDE_CODES = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
 
 
 def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
@@ -458,7 +459,7 @@ def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides,
         stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
                    np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
                    np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
-    codes = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
+    codes = _SIDE_CODES
     asked = np.array([codes[sides.get(ob.ident)] for ob in obstacles], dtype=np.int64)
     is_radial = np.array([ob.ident in radial for ob in obstacles], dtype=np.bool_) if radial else np.zeros(k, np.bool_)
     cost = np.array([departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST) for ob in obstacles], dtype=float)
@@ -472,6 +473,7 @@ def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides,
     us = (time.perf_counter() - t0) * 1e6
     if status != 0:
         return None
+    side_out, changed = side_out.tolist(), changed.tolist()     # plain ints and bools: no numpy scalar per contact
     sides_kept = {ob.ident: _SIDE_NAMES[c] for ob, c in zip(obstacles, side_out) if c >= 0}
     departed = tuple(ob.ident for ob, ch, c in zip(obstacles, changed, side_out)
                      if ch and sides.get(ob.ident) is not None and _SIDE_NAMES[c] != sides.get(ob.ident))
