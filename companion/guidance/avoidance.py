@@ -29,6 +29,7 @@ from companion.guidance import cone_kernel
 from companion.obstacle import Obstacle
 from companion.qp import Backend, solve_qp
 from companion.zones import is_zone_ident
+from companion.records import fast_init
 
 # Unit normals of the speed-limit octagon; its inscribed circle has radius v_max.
 _OCT = np.array([[math.cos(k * math.pi / 4), math.sin(k * math.pi / 4)] for k in range(8)])
@@ -36,6 +37,7 @@ _FALLBACK_SLACK_WEIGHT = 1.0e4
 _H = 2.0 * np.eye(2)      # Hessian of ||V - U||^2
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class AvoidanceResult:
     """V (2,) in NED m/s, the QP status, whether the slack fallback answered, and timing."""
@@ -431,6 +433,7 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
     return cands[best].copy(), best_sep
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class ConeAvoidance:
     """The velocity-obstacle answer: the QP result, each contact's kept side, the contacts for
@@ -444,6 +447,7 @@ class ConeAvoidance:
 
 COMPILED_CONES = True    # avoid_cones with the planar backend: the compiled twin of its loop (cone_kernel)
 _SIDE_NAMES: tuple[Side, Side] = ("port", "starboard")
+_SIDE_CODES = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
 
 
 def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
@@ -455,7 +459,7 @@ def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides,
         stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
                    np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
                    np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
-    codes = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
+    codes = _SIDE_CODES
     asked = np.array([codes[sides.get(ob.ident)] for ob in obstacles], dtype=np.int64)
     is_radial = np.array([ob.ident in radial for ob in obstacles], dtype=np.bool_) if radial else np.zeros(k, np.bool_)
     cost = np.array([departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST) for ob in obstacles], dtype=float)
@@ -469,6 +473,7 @@ def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides,
     us = (time.perf_counter() - t0) * 1e6
     if status != 0:
         return None
+    side_out, changed = side_out.tolist(), changed.tolist()     # plain ints and bools: no numpy scalar per contact
     sides_kept = {ob.ident: _SIDE_NAMES[c] for ob, c in zip(obstacles, side_out) if c >= 0}
     departed = tuple(ob.ident for ob, ch, c in zip(obstacles, changed, side_out)
                      if ch and sides.get(ob.ident) is not None and _SIDE_NAMES[c] != sides.get(ob.ident))

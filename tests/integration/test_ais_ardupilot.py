@@ -96,6 +96,7 @@ class Gcs:
         self.ais_vessel = 0
         self.ekf_ok = False
         self.reached: set[int] = set()
+        self.companion_seen = False     # a HEARTBEAT of the companion (MAV_COMP_ID_OBSTACLE_AVOIDANCE), routed here
         self._next_hb = 0.0
 
     def pump(self, timeout_s: float = 0.05) -> list:
@@ -124,6 +125,8 @@ class Gcs:
             if msg.lat or msg.lon:
                 n, e = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, HOME)
                 self.own.append((self.boot_s, n, e))
+        elif t == "HEARTBEAT" and msg.get_srcComponent() == mavutil.mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE:
+            self.companion_seen = True
         elif t == "STATUSTEXT":
             self.texts.append((self.boot_s, msg.text))
         elif t == "AIS_VESSEL":
@@ -244,6 +247,11 @@ def run_encounter(tmp: Path, instance: int, with_ais: bool, gcs_all_streams_afte
         companion = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=logs["companion"], stderr=subprocess.STDOUT)
         procs.append(companion)
         gcs.until(lambda: gcs.ekf_ok, 120, "the EKF")
+        # The scenario starts at AUTO: not before the companion is up. Its start (imports, kernels) took 20-26 s
+        # of wall clock on a loaded machine, 160-210 s of this 8x autopilot's time: the encounter was over (or
+        # half over: a takeover at 15 m, -18 m) before it first heard the ship, the AIS_VESSEL starvation warning
+        # beside it a symptom. It sends HEARTBEAT only once its kernels are ready and its link is up.
+        gcs.until(lambda: gcs.companion_seen, 180, "the companion's HEARTBEAT")
         gcs.upload_mission(GOAL_NORTH_M)
         if not late:
             gcs.all_streams()
@@ -339,13 +347,17 @@ def test_that_without_direct_ais_a_starved_contact_is_reported_and_held_and_auto
 def test_that_without_direct_ais_and_a_gcs_from_the_start_the_companion_says_what_it_misses(tmp_path):
     """The GCS asks first from the start: if it wins every AIS update the companion never has a contact, so
     all it can say is that AIS_VESSEL is quiet while the autopilot has AIS (the encounter is then not
-    avoided); if it wins only some, the silences are reported."""
+    avoided); if it wins only some, the silences are reported; if it wins none (the companion, up before the
+    traffic starts, asks AIS_VESSEL at 10 Hz too: 0 of 74 to the GCS in one run), there is nothing to miss."""
     f = run_encounter(tmp_path, _instance(22), with_ais=False)
-    assert f["gcs_ais_vessel"] > 0, f
     # Which channel wins each update varies from run to run (0 of 71 in one run, 25 of 77 in another).
     if f["companion_ais_vessel"] == 0:     # nothing to miss: only the quiet notice can be said
+        assert f["gcs_ais_vessel"] > 0, f
         assert f["starvation"]["quiet_events"] >= 1, f
         assert any(t.startswith("COLAV no AIS_VESSEL in 60 s") for t in f["texts"]), f
+    elif f["gcs_ais_vessel"] == 0:         # the companion had every update: nothing said, the encounter passed
+        assert f["starvation"]["events"] == 0 and f["starvation"]["quiet_events"] == 0, f
+        assert f["least_true_disc_separation_m"] >= 0.0 and f["handbacks"] == f["takeovers"], f
     else:                                  # a thinned feed: its silences are reported, no hand-back while near
         assert f["starvation"]["events"] >= 1, f
         assert f["handbacks_while_near"] == 0, f
