@@ -169,8 +169,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         # not one: with two of them converging the escape set closed before either was 25 s away, and the
         # look-ahead, asked at 25 s, had 0.5 m of clearance left (fast-30-00086). Same latch as the look-ahead.
         P, Vj, Rj = stacked
-        fast = np.hypot(Vj[:, 0], Vj[:, 1]) > g.max_speed_mps - np.array(
-            [ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in memory.escape_fast else 0.0 for ob in in_range])
+        fast = np.array([_faster_than_us(g, ob, memory.escape_fast) for ob in in_range])
         if fast.any():
             ttc_fast = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), (P[fast], Vj[fast], Rj[fast]))
             ttc_band = min(ttc, ttc_fast / ESCAPE_HORIZON_BANDS)
@@ -344,6 +343,13 @@ def escape_envelope(params: PilotParams) -> escape_lookahead.Envelope:
                                      top_speed_mps=params.settings.guidance.max_speed_mps, lag_s=1.5)
 
 
+def _faster_than_us(g, ob: Obstacle, latched: frozenset[str]) -> bool:
+    """A contact (not a zone) faster than our top speed; one counted so last step stays so down to
+    ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the look-ahead ask the same question."""
+    return not is_zone_ident(ob.ident) and ob.speed_mps > g.max_speed_mps - (
+        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)
+
+
 def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,
                    cone: AvoidanceResult, rules: dict, unavoidable: tuple):
     """Rule 17(b) against a contact faster than our top speed: if the cone's answer (clear for the band
@@ -351,9 +357,7 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     held, the look-ahead's velocity answers. (avoidance, rules, unavoidable, escape held, contacts counted
     faster: latched with ESCAPE_FAST_HYSTERESIS_MPS)."""
     g = params.settings.guidance
-    latched = memory.escape_fast
-    fast = [ob for ob in plan.obstacles if not is_zone_ident(ob.ident) and ob.speed_mps > g.max_speed_mps - (
-        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)]
+    fast = [ob for ob in plan.obstacles if _faster_than_us(g, ob, memory.escape_fast)]
     fast_ids = frozenset(ob.ident for ob in fast)
     if not fast:
         return cone, rules, unavoidable, None, fast_ids
