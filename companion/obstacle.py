@@ -17,7 +17,8 @@ class Obstacle:
 
     pos_ned_m (2,) and vel_ned_mps (2,) are predicted to the control time; disc_radius_m is
     R_j (hull radius plus safety margin, enlarged by the track's position uncertainty);
-    hull_radius_m is r_j. ``ident`` is stable across cycles (e.g. ``"mmsi:235012345"``,
+    hull_radius_m is r_j. disc_growth_mps: how fast disc_radius_m grows with the track's
+    uncertainty until its next report (m/s, >= 0; 0 for a known position). ``ident`` is stable across cycles (e.g. ``"mmsi:235012345"``,
     ``"sysid:2"`` or a scenario vessel name).
     """
 
@@ -27,6 +28,7 @@ class Obstacle:
     disc_radius_m: float
     hull_radius_m: float
     pos_sigma_m: float = 0.0
+    disc_growth_mps: float = 0.0
 
     @property
     def speed_mps(self) -> float:

@@ -422,6 +422,23 @@ def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,
 _NO_ROLE_RULE = "2(b)/8: no role, nearer cone edge"
 
 
+def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
+    """The obstacles (and their stacked arrays) with each disc as it will be h_s later, R + h_s dR/dt.
+
+    A track's disc grows with its uncertainty until the next report (0.1-0.3 m/s under AIS noise).
+    Eq. 9's row reads Delta + h dDelta/dt >= m with dDelta/dt = n . (V - v_j) - dR_j/dt, so its
+    first-order form on the grown disc is exact; the cone's legs take the same disc. Without it the
+    QP held the disc of now while it grew ~2 m between reports of a contact passing 1-3 m off for
+    40 s, and the perceived separation sank to -0.8 m (fast-5-01998: -0.02 m true). Known positions
+    (growth 0) are passed through untouched.
+    """
+    if not any(ob.disc_growth_mps > 0.0 for ob in obstacles):
+        return obstacles, stacked
+    grown = [replace(ob, disc_radius_m=ob.disc_radius_m + h_s * ob.disc_growth_mps) if ob.disc_growth_mps > 0.0
+             else ob for ob in obstacles]
+    return grown, (stack_obstacles(grown) if stacked is not None else None)
+
+
 def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, heading_rad: float):
     """The velocity-obstacle QP with the rules' sides; (result, rules, unavoidable, latched sides)."""
     g = params.settings.guidance
@@ -442,10 +459,11 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         else:
             asked[ob.ident] = memory.sides.get(ob.ident)
         rules[ob.ident] = rule
-    cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
+    obstacles, stacked = _grown_discs(plan.obstacles, plan.stacked, g.h_s)
+    cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
                        margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
-                       stacked=plan.stacked)
+                       stacked=stacked)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"

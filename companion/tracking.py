@@ -485,11 +485,25 @@ class Tracker:
         a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
         d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
         b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
-        sigma = np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0)).tolist()
+        root = np.sqrt(0.25 * (a - d) ** 2 + b * b)
+        lam = np.maximum(0.5 * (a + d) + root, 0.0)
+        sigma_a = np.sqrt(lam)
+        sigma = sigma_a.tolist()
+        # d sigma / dt (the disc's growth until the next report): d lambda / dt of the largest eigenvalue,
+        # lambda' = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root (root 0: the derivative matrix's own)
+        qd = self.settings.accel_psd_m2ps3 * dt * np.abs(dt)
+        da = p[:, 2] + p[:, 8] + 2.0 * dt * p[:, 10] + qd
+        dd = p[:, 7] + p[:, 13] + 2.0 * dt * p[:, 15] + qd
+        db = p[:, 3] + p[:, 9] + 2.0 * dt * p[:, 11]
+        tied = root < 1e-12
+        dlam = 0.5 * (da + dd) + np.where(tied, np.sqrt(0.25 * (da - dd) ** 2 + db * db),
+                                          (0.25 * (a - d) * (da - dd) + b * db) / np.where(tied, 1.0, root))
         k = self.settings.disc_sigma_factor
+        growth = np.where(sigma_a > 1e-12, np.maximum(k * dlam / (2.0 * np.where(sigma_a > 1e-12, sigma_a, 1.0)),
+                                                      0.0), 0.0).tolist()
         # rows by iteration (views, as pos[i] and x[i, 2:] were; a third of the cost at 20 contacts)
-        return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i)
-                for ident, tr, pos_i, vel_i, s_i in zip(idents, tracks, pos, x[:, 2:], sigma)]
+        return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i, g_i)
+                for ident, tr, pos_i, vel_i, s_i, g_i in zip(idents, tracks, pos, x[:, 2:], sigma, growth)]
 
     def last_report_s(self, ident: str) -> float:
         """Source time of the newest report applied to a track (s)."""

@@ -187,10 +187,28 @@ NOISE_ESCAPE_REGRESSIONS = [
     ("fast", 4, 2815, True), ("fast", 4, 3184, True),
                                  # later finds of the seed-4 campaign on 523c9a9: -1.08, -0.16 (+3.97, +3.37 now)
 ]
-# In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement.
+# The seed-5 noise campaign (code 3cf58f4, README issue 10). Non-arrivals (path ratio 2.8-3.1) and overlaps
+# fixed by the early band for faster traffic (companion.pilot.plan_velocity, 554d5e0):
+EARLY_BAND_REGRESSIONS = [
+    ("fast", 5, 161, True), ("fast", 5, 1346, True), ("fast", 5, 2248, True),   # no arrival
+    ("fast", 5, 963, True), ("fast", 5, 1807, True),                            # -0.407, -0.321
+]
+# ... and by the disc as it will have grown h_s later (companion.pilot._grown_discs): the cone held the disc of
+# now while it grew between AIS reports. No arrival with the early band: 100, 221, 410, 2452 (each arrived
+# with the early band reverted); 550 (same-speed port crosser run beside for 230 s) failed before it too.
+GROWTH_REGRESSIONS = [
+    ("fast", 5, 100, True), ("fast", 5, 221, True), ("fast", 5, 410, True), ("fast", 5, 2452, True),
+    ("fast", 5, 550, True),
+    ("fast", 5, 3070, True),     # -0.338: cooperating ts2 vs ts3 read 0.44 m/s for 0.53, perceived separation -0.8 m
+    ("fast", 5, 3202, True),     # no arrival (1 of 2)
+]
+# In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement,
+# and the seed-5 overlap the grown disc fixed.
 DEFAULT_REGRESSIONS = [
     ("fast", 3, 2075, False),    # -3.761: the hulls touched (3 targets faster than our top speed)
     ("fast", 30, 60, False),     # -0.914
+    ("fast", 5, 1998, True),     # -0.018: 40 s 1-3 m beside a slow contact, its disc grew ~2 m between reports
+                                 # and the perceived separation sank to -0.8 m (+3.36 with the grown disc)
 ]
 
 
@@ -219,8 +237,9 @@ def test_that_faster_traffic_from_the_campaigns_is_escaped_sideways(family, seed
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("family,seed,index,noise", PAST_REGRESSIONS + ESCAPE_REGRESSIONS + NOISE_ESCAPE_REGRESSIONS,
+@pytest.mark.parametrize("family,seed,index,noise", PAST_REGRESSIONS + ESCAPE_REGRESSIONS + NOISE_ESCAPE_REGRESSIONS
+                         + EARLY_BAND_REGRESSIONS + GROWTH_REGRESSIONS,
                          ids=[_regression_id(c) for c in PAST_REGRESSIONS + ESCAPE_REGRESSIONS
-                              + NOISE_ESCAPE_REGRESSIONS])
+                              + NOISE_ESCAPE_REGRESSIONS + EARLY_BAND_REGRESSIONS + GROWTH_REGRESSIONS])
 def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise)

@@ -87,6 +87,21 @@ def run_steps(params, contact, n, eta=None, nu=None):
     return outs
 
 
+def test_that_the_cone_qp_keeps_clear_of_a_track_disc_as_it_will_have_grown_h_later():
+    # a contact (no role: stopped) nearly dead ahead, 4.5 m of disc separation, its disc growing 0.2 m/s with its
+    # uncertainty (AIS between reports): eq. 9 with dR/dt is the row of the disc h_s later, R + h_s dR/dt
+    # (companion.pilot._grown_discs); the cone bites, so the answer is on the grown disc's edge
+    h = NEW.guidance.h_s
+    def chosen(radius, growth):
+        ob = Obstacle("x", np.array([12.0, 0.5]), np.zeros(2), radius, 2.0, 0.5, growth)
+        out, _ = pilot_step(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [ob], GOAL, 0.0)
+        assert out.mode in ("colregs", "emergency") and out.avoidance is not None
+        return out.chosen_vel_ned_mps
+    grown, still, big = chosen(3.5, 0.2), chosen(3.5, 0.0), chosen(3.5 + 0.2 * h, 0.0)
+    np.testing.assert_allclose(grown, big, atol=1e-9)
+    assert np.hypot(*(grown - still)) > 0.02    # the growth changes the answer (it did not before)
+
+
 def test_that_a_fast_contact_enters_the_band_by_time_before_its_distance():
     # band time = escape time (10 s) + 15 s = 25 s; a contact faster than our top speed (0.55 m/s) enters
     # the band at the look-ahead's horizon, two band times (50 s), a slower one at one band time.

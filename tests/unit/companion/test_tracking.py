@@ -226,6 +226,26 @@ def test_that_uncertainty_and_disc_grow_between_reports_as_the_hand_formula_says
     assert tracker.state("sysid:3")[0] == 10.0  # prediction does not move the filter
 
 
+def test_that_the_disc_growth_is_the_time_derivative_of_the_disc():
+    settings = TrackingSettings(accel_psd_m2ps3=0.05, disc_sigma_factor=2.0)
+    tracker = Tracker(settings)
+    tracker.update(Report("sysid:3", 10.0, np.array([0.0, 0.0]), np.array([1.0, 0.0]), 3.5, 2.0, 2.0, 0.5))
+    for dt in (0.0, 2.0, 5.0, 10.0):
+        (ob,) = tracker.obstacles_at(10.0 + dt)
+        # sigma^2 = 4 + 0.25 dt^2 + 0.05 dt^3 / 3: 2 sigma sigma' = 0.5 dt + 0.05 dt^2; disc' = 2 sigma'
+        sigma = math.sqrt(4.0 + 0.25 * dt**2 + 0.05 * dt**3 / 3.0)
+        assert ob.disc_growth_mps == pytest.approx(2.0 * (0.5 * dt + 0.05 * dt**2) / (2.0 * sigma), rel=1e-9, abs=1e-12)
+    # a correlated covariance (COG/SOG velocity noise, a second report): against a central difference of the disc
+    cov = np.array([[0.04, 0.03], [0.03, 0.09]])
+    tracker.update(Report("sysid:3", 14.0, np.array([4.3, 0.4]), np.array([1.0, 0.2]), 3.5, 2.0, 1.5,
+                          vel_cov_ned_mps2=cov))
+    for t in (14.0, 16.5, 25.0):
+        (ob,) = tracker.obstacles_at(t)
+        (lo,), (hi,) = tracker.obstacles_at(t - 1e-4), tracker.obstacles_at(t + 1e-4)
+        assert ob.disc_growth_mps > 0.0
+        assert ob.disc_growth_mps == pytest.approx((hi.disc_radius_m - lo.disc_radius_m) / 2e-4, rel=1e-5)
+
+
 def test_that_tracking_settings_load_from_a_table_and_reject_out_of_range_values():
     s = from_mapping(TrackingSettings, {"expiry_s": 60.0, "reinit_after": 4}, source="companion.toml", prefix="tracking")
     assert (s.expiry_s, s.reinit_after) == (60.0, 4)
