@@ -422,6 +422,9 @@ def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,
 _NO_ROLE_RULE = "2(b)/8: no role, nearer cone edge"
 
 
+GROWTH_LEAD_CAP_M = 1.0    # most the cone QP adds to a track's disc for its growth over h_s (m)
+
+
 def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
     """The obstacles (and their stacked arrays) with each disc as it will be h_s later, R + h_s dR/dt.
 
@@ -429,13 +432,15 @@ def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
     Eq. 9's row reads Delta + h dDelta/dt >= m with dDelta/dt = n . (V - v_j) - dR_j/dt, so its
     first-order form on the grown disc is exact; the cone's legs take the same disc. Without it the
     QP held the disc of now while it grew ~2 m between reports of a contact passing 1-3 m off for
-    40 s, and the perceived separation sank to -0.8 m (fast-5-01998: -0.02 m true). Known positions
+    40 s, and the perceived separation sank to -0.8 m (fast-5-01998: -0.02 m true). The added radius is
+    capped at GROWTH_LEAD_CAP_M: a report is due within 2-10 s, and a stopped vessel's track grew 0.5 m/s
+    (+3 m), which walled off our target 10.7 m from it (fast-31-00050, no arrival). Known positions
     (growth 0) are passed through untouched.
     """
     if not any(ob.disc_growth_mps > 0.0 for ob in obstacles):
         return obstacles, stacked
-    grown = [replace(ob, disc_radius_m=ob.disc_radius_m + h_s * ob.disc_growth_mps) if ob.disc_growth_mps > 0.0
-             else ob for ob in obstacles]
+    grown = [replace(ob, disc_radius_m=ob.disc_radius_m + min(h_s * ob.disc_growth_mps, GROWTH_LEAD_CAP_M))
+             if ob.disc_growth_mps > 0.0 else ob for ob in obstacles]
     return grown, (stack_obstacles(grown) if stacked is not None else None)
 
 

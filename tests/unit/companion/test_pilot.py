@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from companion.obstacle import Obstacle
-from companion.pilot import ESCAPE_FAST_HYSTERESIS_MPS, PilotMemory, PilotParams, pilot_step
+from companion.pilot import ESCAPE_FAST_HYSTERESIS_MPS, GROWTH_LEAD_CAP_M, PilotMemory, PilotParams, pilot_step
 from companion.settings import load_settings
 from companion.vessel import load_vessel
 
@@ -97,9 +97,12 @@ def test_that_the_cone_qp_keeps_clear_of_a_track_disc_as_it_will_have_grown_h_la
         out, _ = pilot_step(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [ob], GOAL, 0.0)
         assert out.mode in ("colregs", "emergency") and out.avoidance is not None
         return out.chosen_vel_ned_mps
-    grown, still, big = chosen(3.5, 0.2), chosen(3.5, 0.0), chosen(3.5 + 0.2 * h, 0.0)
+    growth = 0.9 * GROWTH_LEAD_CAP_M / h        # under the cap
+    grown, still, big = chosen(3.5, growth), chosen(3.5, 0.0), chosen(3.5 + growth * h, 0.0)
     np.testing.assert_allclose(grown, big, atol=1e-9)
     assert np.hypot(*(grown - still)) > 0.02    # the growth changes the answer (it did not before)
+    # a fast-growing disc adds at most the cap (a report is due within seconds)
+    np.testing.assert_allclose(chosen(3.5, 5.0), chosen(3.5 + GROWTH_LEAD_CAP_M, 0.0), atol=1e-9)
 
 
 def test_that_a_fast_contact_enters_the_band_by_time_before_its_distance():
