@@ -422,7 +422,7 @@ def _rule_side(role: str, contact: colregs.ContactMemory | None, ob: Obstacle,
 _NO_ROLE_RULE = "2(b)/8: no role, nearer cone edge"
 
 
-GROWTH_LEAD_CAP_M = 1.0    # most the cone QP adds to a track's disc for its growth over h_s (m)
+GROWTH_LEAD_CAP_M = 0.7    # most the cone QP adds to a track's disc for its growth over h_s (m)
 
 
 def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
@@ -434,7 +434,8 @@ def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
     QP held the disc of now while it grew ~2 m between reports of a contact passing 1-3 m off for
     40 s, and the perceived separation sank to -0.8 m (fast-5-01998: -0.02 m true). The added radius is
     capped at GROWTH_LEAD_CAP_M: a report is due within 2-10 s, and a stopped vessel's track grew 0.5 m/s
-    (+3 m), which walled off our target 10.7 m from it (fast-31-00050, no arrival). Known positions
+    (+3 m), which walled off our target 10.7 m from it (fast-31-00050, no arrival); 1 m cost fast-31-00272
+    its arrival (250 s beside slow traffic: late), 0.5 m left fast-5-03070 +0.008 m. Known positions
     (growth 0) are passed through untouched.
     """
     if not any(ob.disc_growth_mps > 0.0 for ob in obstacles):

@@ -193,14 +193,15 @@ EARLY_BAND_REGRESSIONS = [
     ("fast", 5, 161, True), ("fast", 5, 1346, True), ("fast", 5, 2248, True),   # no arrival
     ("fast", 5, 963, True), ("fast", 5, 1807, True),                            # -0.407, -0.321
 ]
-# ... and by the disc as it will have grown h_s later, at most 1 m (companion.pilot._grown_discs): the cone
-# held the disc of now while it grew between AIS reports. No arrival with the early band: 100, 221 (each arrived
-# with the early band reverted); 550 (same-speed port crosser run beside for 230 s) failed before it too.
+# ... and by the disc as it will have grown h_s later, at most 0.7 m (companion.pilot._grown_discs): the cone
+# held the disc of now while it grew between AIS reports. No arrival with the early band: 100, 221, 2452 (each
+# arrived with the early band reverted); 550 (same-speed port crosser run beside for 230 s) failed before it too.
 GROWTH_REGRESSIONS = [
-    ("fast", 5, 100, True), ("fast", 5, 221, True), ("fast", 5, 550, True),
+    ("fast", 5, 100, True), ("fast", 5, 221, True), ("fast", 5, 2452, True), ("fast", 5, 550, True),
     ("fast", 31, 50, True),      # no arrival with the growth uncapped: a stopped vessel's disc walled off our target
+    ("fast", 31, 272, True),     # no arrival with a 1 m cap (late after 250 s beside slow traffic)
     ("fast", 5, 3070, True),     # -0.338: cooperating ts2 vs ts3 read 0.44 m/s for 0.53, perceived separation -0.8 m
-                                 # (+0.64 now)
+                                 # (+0.60 now)
     ("fast", 5, 3202, True),     # no arrival (1 of 2)
 ]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement,
@@ -209,7 +210,7 @@ DEFAULT_REGRESSIONS = [
     ("fast", 3, 2075, False),    # -3.761: the hulls touched (3 targets faster than our top speed)
     ("fast", 30, 60, False),     # -0.914
     ("fast", 5, 1998, True),     # -0.018: 40 s 1-3 m beside a slow contact, its disc grew ~2 m between reports
-                                 # and the perceived separation sank to -0.8 m (+3.16 with the grown disc)
+                                 # and the perceived separation sank to -0.8 m (+2.87 with the grown disc)
 ]
 
 
