@@ -52,6 +52,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Collection
 
+import numba
 import numpy as np
 from scipy.stats import chi2
 
@@ -238,6 +239,26 @@ def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
     b = p[0, 1] + dt * (p[0, 3] + p[2, 1]) + dt * dt * p[2, 3]
     lam = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
     return pos, np.array([x2, x3]), math.sqrt(max(lam, 0.0))
+
+
+@numba.njit(cache=True)
+def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
+    """Predicted position and sigma_pos of N tracks: (N, 3) [n, e, sigma]. x (N, 4), p (N, 16) row-major P,
+    dt (N,) s, qn (N,) = q |dt|^3 / 3. The numpy column formula it replaced, operation for operation (the same
+    numbers to the bit, test_tracking checks it; numba contracts no multiply-add): ~50 numpy calls, ~30 us a cycle."""
+    n = x.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        t = dt[i]
+        out[i, 0] = x[i, 0] + t * x[i, 2]
+        out[i, 1] = x[i, 1] + t * x[i, 3]
+        a = p[i, 0] + t * (p[i, 2] + p[i, 8]) + t * t * p[i, 10] + qn[i]
+        d = p[i, 5] + t * (p[i, 7] + p[i, 13]) + t * t * p[i, 15] + qn[i]
+        b = p[i, 1] + t * (p[i, 3] + p[i, 9]) + t * t * p[i, 11]
+        h = a - d
+        lam = 0.5 * (a + d) + math.sqrt(0.25 * (h * h) + b * b)
+        out[i, 2] = math.sqrt(lam if lam >= 0.0 or lam != lam else 0.0)   # np.maximum(lam, 0.0): NaN stays NaN
+    return out
 
 
 def threat_keys(rel_pos_m: np.ndarray, rel_vel_mps: np.ndarray, reach_m: np.ndarray,
@@ -480,16 +501,14 @@ class Tracker:
         x = np.array([tr.x for tr in tracks])                      # (N, 4)
         p = np.array([tr.p for tr in tracks]).reshape(-1, 16)      # (N, 16): row-major (4, 4)
         dt = t_s - np.array([tr.t_s for tr in tracks])             # (N,)
-        pos = x[:, :2] + dt[:, None] * x[:, 2:]
+        # numpy's array power (a SIMD pow: not libm's, not x*x*x, to the last bit), so it stays numpy's
         qn = self.settings.accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
-        a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
-        d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
-        b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
-        sigma = np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0)).tolist()
+        pos_sigma = _predicted_discs(x, p, dt, qn)                 # (N, 3): the ~50 numpy calls on (N,) columns
+        sigma = pos_sigma[:, 2].tolist()
         k = self.settings.disc_sigma_factor
         # rows by iteration (views, as pos[i] and x[i, 2:] were; a third of the cost at 20 contacts)
         return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i)
-                for ident, tr, pos_i, vel_i, s_i in zip(idents, tracks, pos, x[:, 2:], sigma)]
+                for ident, tr, pos_i, vel_i, s_i in zip(idents, tracks, pos_sigma[:, :2], x[:, 2:], sigma)]
 
     def last_report_s(self, ident: str) -> float:
         """Source time of the newest report applied to a track (s)."""

@@ -450,3 +450,37 @@ def test_that_the_filter_arithmetic_is_filterpys_predict_update_and_q_to_the_bit
         xu_ref, pu_ref = update(xp, pp, z, r, h)
         xu, pu = kalman_update(xp, pp, z, r, h)
         assert xu.tobytes() == xu_ref.tobytes() and pu.tobytes() == pu_ref.tobytes()
+
+
+def _numpy_predicted_discs(x, p, dt, qn):
+    """obstacles_at's column formula before its kernel (session 12's code): the bit-for-bit reference."""
+    pos = x[:, :2] + dt[:, None] * x[:, 2:]
+    a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
+    d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
+    b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
+    return pos, np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0))
+
+
+def test_that_the_compiled_track_prediction_is_the_numpy_column_formula_to_the_bit():
+    from companion.tracking import _predicted_discs
+    rng = np.random.default_rng(14)
+    for n in (1, 2, 3, 7, 20, 200):
+        for scale in (1e-3, 1.0, 1e3):
+            x = rng.normal(size=(n, 4)) * scale
+            a = rng.normal(size=(n, 4, 4)) * scale
+            p = (a @ a.transpose(0, 2, 1)).reshape(n, 16) + rng.normal(size=(n, 16)) * 1e-3 * scale  # not symmetric
+            dt = rng.normal(size=n) * 20.0
+            dt[: n // 3] = 0.0
+            qn = 0.005 * np.abs(dt) ** 3 / 3.0
+            out = _predicted_discs(x, p, dt, qn)
+            pos, sigma = _numpy_predicted_discs(x, p, dt, qn)
+            assert out[:, :2].tobytes() == pos.tobytes()
+            assert out[:, 2].tobytes() == sigma.tobytes()
+    # a covariance whose largest eigenvalue rounds below zero, a zero, and a NaN: np.maximum's answers
+    x, dt = np.zeros((3, 4)), np.zeros(3)
+    p = np.zeros((3, 16))
+    p[0, [0, 5]] = -1e-300
+    p[2, 0] = np.nan
+    out = _predicted_discs(x, p, dt, np.zeros(3))
+    assert out[:, 2].tobytes() == _numpy_predicted_discs(x, p, dt, np.zeros(3))[1].tobytes()
+    assert math.isnan(out[2, 2]) and out[0, 2] == 0.0
