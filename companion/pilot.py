@@ -124,6 +124,7 @@ class VelocityPlan:
     margin_m: float                      # separation the QP keeps in this band
     time_to_contact_s: float = math.inf  # least over the contacts (trigger "risk" only)
     stacked: tuple | None = None         # (pos (k, 2), vel (k, 2), disc radius (k,)) of obstacles, when many
+    faster: tuple | None = None          # per obstacle: faster than our top speed (latched), when asked
 
 
 def stack_obstacles(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,14 +164,16 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     risk = g.trigger == "risk"
     ttc = math.inf
     ttc_band = math.inf     # what the time band compares (a contact faster than us: scaled, below)
+    faster = None          # per contact in range: _faster_than_us (asked again by the look-ahead)
     if risk and in_range:   # min over in_range of time_to_contact_s at both velocities, compiled
         ttc = ttc_band = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
         # A contact faster than our top speed enters the band at the look-ahead's horizon (two band times),
         # not one: with two of them converging the escape set closed before either was 25 s away, and the
         # look-ahead, asked at 25 s, had 0.5 m of clearance left (fast-30-00086). Same latch as the look-ahead.
         P, Vj, Rj = stacked
-        fast = np.array([_faster_than_us(g, ob, memory.escape_fast) for ob in in_range])
-        if fast.any():
+        faster = _faster_mask(g, in_range, Vj, memory.escape_fast)
+        if any(faster):
+            fast = np.array(faster)
             ttc_fast = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), (P[fast], Vj[fast], Rj[fast]))
             ttc_band = min(ttc, ttc_fast / ESCAPE_HORIZON_BANDS)
     mode = select_mode(g, memory.mode, d, dist_target, ttc_band, params.band_time_s)
@@ -191,7 +194,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=g.method == "velocity_obstacle", stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
-    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked)
+    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked, faster)
 
 
 # From this many contacts on, the per-contact loops of a step run over numpy arrays. Same results: the
@@ -350,6 +353,14 @@ def _faster_than_us(g, ob: Obstacle, latched: frozenset[str]) -> bool:
         ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)
 
 
+def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latched: frozenset[str]) -> tuple:
+    """_faster_than_us of each obstacle, its speed from the stacked velocities (k, 2) (the same floats: one
+    tolist, not two numpy scalars an obstacle; ~1 us a contact, asked twice a step)."""
+    top = g.max_speed_mps
+    return tuple(not is_zone_ident(ob.ident) and math.hypot(vn, ve) > top - (
+        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0) for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
+
+
 def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,
                    cone: AvoidanceResult, rules: dict, unavoidable: tuple):
     """Rule 17(b) against a contact faster than our top speed: if the cone's answer (clear for the band
@@ -357,7 +368,9 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     held, the look-ahead's velocity answers. (avoidance, rules, unavoidable, escape held, contacts counted
     faster: latched with ESCAPE_FAST_HYSTERESIS_MPS)."""
     g = params.settings.guidance
-    fast = [ob for ob in plan.obstacles if _faster_than_us(g, ob, memory.escape_fast)]
+    mask = plan.faster if plan.faster is not None else [_faster_than_us(g, ob, memory.escape_fast)
+                                                        for ob in plan.obstacles]
+    fast = [ob for ob, f in zip(plan.obstacles, mask) if f]
     fast_ids = frozenset(ob.ident for ob in fast)
     if not fast:
         return cone, rules, unavoidable, None, fast_ids
