@@ -182,6 +182,11 @@ class _Track:
     candidate_count: int = 0
 
 
+_EYE2, _EYE4, _H_POS = np.eye(2), np.eye(4), np.eye(2, 4)   # read-only: built once, not four times a report
+for _a in (_EYE2, _EYE4, _H_POS):
+    _a.setflags(write=False)
+
+
 def transition(dt_s: float) -> np.ndarray:
     """Constant-velocity transition F(dt) (4, 4) for x = [n, e, v_n, v_e]."""
     f = np.eye(4)
@@ -217,7 +222,7 @@ def kalman_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray,
     s_mat = np.dot(np.dot(h, p), h.T) + r
     k = np.dot(np.dot(p, h.T), np.linalg.inv(s_mat))
     x = x + np.dot(k, y)
-    i_kh = np.eye(4) - np.dot(k, h)
+    i_kh = _EYE4 - np.dot(k, h)
     return x, np.dot(np.dot(i_kh, p), i_kh.T) + np.dot(np.dot(k, r), k.T)
 
 
@@ -337,16 +342,16 @@ class Tracker:
         s = self.settings
         pos_var = (s.default_pos_sigma_m if r.pos_sigma_m is None else r.pos_sigma_m) ** 2
         if r.vel_ned_mps is None:
-            return np.asarray(r.pos_ned_m, float), np.eye(2, 4), pos_var * np.eye(2)
+            return np.asarray(r.pos_ned_m, float), _H_POS, pos_var * _EYE2
         if r.vel_cov_ned_mps2 is not None:
             vel_cov = np.asarray(r.vel_cov_ned_mps2, float)
         else:
-            vel_cov = (s.default_vel_sigma_mps if r.vel_sigma_mps is None else r.vel_sigma_mps) ** 2 * np.eye(2)
+            vel_cov = (s.default_vel_sigma_mps if r.vel_sigma_mps is None else r.vel_sigma_mps) ** 2 * _EYE2
         cov = np.zeros((4, 4))
-        cov[:2, :2] = pos_var * np.eye(2)
+        cov[:2, :2] = pos_var * _EYE2
         cov[2:, 2:] = vel_cov
         z = np.concatenate([np.asarray(r.pos_ned_m, float), np.asarray(r.vel_ned_mps, float)])
-        return z, np.eye(4), cov
+        return z, _EYE4, cov
 
     def _initial(self, r: Report) -> tuple[np.ndarray, np.ndarray]:
         z, h, cov = self._measurement(r)
