@@ -220,6 +220,13 @@ def kalman_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray,
     ``update(x, P, z, R, H)`` with its own products, without its argument handling (x 1-D, z (m,))."""
     y = z - np.dot(h, x)
     s_mat = np.dot(np.dot(h, p), h.T) + r
+    return _gain_update(x, p, y, s_mat, r, h)
+
+
+def _gain_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, s_mat: np.ndarray, r: np.ndarray,
+                 h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rest of :func:`kalman_update` from its innovation y (m,) and innovation covariance s_mat (m, m),
+    which the gate has computed already (the same products)."""
     k = np.dot(np.dot(p, h.T), np.linalg.inv(s_mat))
     x = x + np.dot(k, y)
     i_kh = _EYE4 - np.dot(k, h)
@@ -371,13 +378,13 @@ class Tracker:
         """Predict (x, P) from t_s to r.t_s and apply r; None if gated."""
         x, p = predict_state(x, p, r.t_s - t_s, self.settings.accel_psd_m2ps3)
         z, h, cov = self._measurement(r)
+        y = z - np.dot(h, x)                          # kalman_update's innovation and its covariance, once
+        s_mat = np.dot(np.dot(h, p), h.T) + cov       # for the gate and the update (the same BLAS calls as @)
         if gate:
-            y = z - h @ x
-            s_mat = h @ p @ h.T + cov
             d2 = float(y @ np.linalg.solve(s_mat, y))
             if d2 > gate_threshold(self.settings.gate_probability, len(z)):
                 return None
-        return kalman_update(x, p, z, cov, h)
+        return _gain_update(x, p, y, s_mat, cov, h)
 
     def _new_track(self, r: Report) -> _Track:
         x, p = self._initial(r)

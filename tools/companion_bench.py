@@ -365,6 +365,8 @@ def measure(quick: bool = False) -> dict:
     out["ratios"] = ratios(pilot["cpu"], {int(k): v for k, v in out.items() if k.isdigit()})
     c20 = out["20"]
     out["ratios"]["cycle_20_over_its_own_step"] = round(c20["median"] / c20["step_in_cycle_cpu"]["median"], 2)
+    # beside the goals: the cycle's fixed cost (one contact), over the same step
+    out["ratios"]["cycle_1_over_pilot_step"] = round(out["1"]["median"] / pilot["cpu"]["median"], 2)
     out["ratios"]["step_20_contacts_over_pilot_step"] = round(c20["step_in_cycle_cpu"]["median"]
                                                               / pilot["cpu"]["median"], 2)
     with tempfile.TemporaryDirectory() as tmp:

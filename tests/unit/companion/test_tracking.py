@@ -484,3 +484,35 @@ def test_that_the_compiled_track_prediction_is_the_numpy_column_formula_to_the_b
     out = _predicted_discs(x, p, dt, np.zeros(3))
     assert out[:, 2].tobytes() == _numpy_predicted_discs(x, p, dt, np.zeros(3))[1].tobytes()
     assert math.isnan(out[2, 2]) and out[0, 2] == 0.0
+
+
+def test_that_the_gate_and_update_is_predict_then_kalman_update_to_the_bit_with_the_gate_on_its_own_products():
+    """_gate_and_update computes the innovation and its covariance once, with np.dot, for the gate and the
+    update: the same (x, P) as predict_state + kalman_update, and the same gate decision as with @, on
+    reports of both sizes (zeros of either sign included)."""
+    from companion.tracking import gate_threshold, kalman_update, predict_state
+    rng = np.random.default_rng(5)
+    settings = TrackingSettings()
+    tracker = Tracker(settings)
+    gated = 0
+    for i in range(400):
+        x = rng.normal(size=4) * 10.0
+        x[rng.random(4) < 0.2] = -0.0
+        a = rng.normal(size=(4, 4))
+        p = a @ a.T + 0.1 * np.eye(4)
+        dt = float(rng.uniform(-2.0, 5.0))
+        vel = None if i % 3 == 0 else x[2:] + rng.normal(size=2) * (3.0 if i % 7 == 0 else 0.3)
+        rep = Report("mmsi:1", 10.0 + dt, x[:2] + rng.normal(size=2) * (30.0 if i % 5 == 0 else 2.0), vel, 3.5, 2.0,
+                     pos_sigma_m=float(rng.uniform(0.5, 5.0)))
+        got = tracker._gate_and_update(10.0, x, p, rep)
+        xp, pp = predict_state(x, p, rep.t_s - 10.0, settings.accel_psd_m2ps3)
+        z, h, cov = tracker._measurement(rep)
+        y = z - h @ xp
+        d2 = float(y @ np.linalg.solve(h @ pp @ h.T + cov, y))
+        if d2 > gate_threshold(settings.gate_probability, len(z)):
+            assert got is None
+            gated += 1
+            continue
+        want = kalman_update(xp, pp, z, cov, h)
+        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
+    assert 20 < gated < 300
