@@ -26,6 +26,7 @@ def compile_kernels() -> float:
     from companion.obstacle import Obstacle
     from companion.pilot import _least_ttc
     from companion.qp import solve_qp
+    from companion.tracking import _predicted_discs
     from companion.vessel import (VesselModel, coriolis_damping_force, load_vessel, rk4_many, rk4_step,
                                   state_derivative)
 
@@ -51,7 +52,6 @@ def compile_kernels() -> float:
     avoid_cones(np.array([0.3, 0.0]), np.zeros(2), 1.0, [near], sides={}, horizon_s=25.0, h_s=6.0, margin_m=0.3,
                 max_speed_mps=0.5, backend="planar")   # the planar QP and the compiled cone QP
     solve_qp(np.eye(2), np.zeros(2), np.eye(2), -np.ones(2), np.ones(2), backend="planar")   # the pilot's own QPs
-    from companion.tracking import _predicted_discs
     _predicted_discs(np.zeros((1, 4)), np.zeros((1, 16)), np.zeros(1), np.zeros(1))   # the node's tracks, each cycle
     return time.perf_counter() - t0
 

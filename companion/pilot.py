@@ -358,7 +358,8 @@ def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latc
     tolist, not two numpy scalars an obstacle; ~1 us a contact, asked twice a step)."""
     top = g.max_speed_mps
     return tuple(not is_zone_ident(ob.ident) and math.hypot(vn, ve) > top - (
-        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0) for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
+        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)
+        for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
 
 
 def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,

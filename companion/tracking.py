@@ -269,7 +269,7 @@ def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
         b = p[i, 1] + t * (p[i, 3] + p[i, 9]) + t * t * p[i, 11]
         h = a - d
         lam = 0.5 * (a + d) + math.sqrt(0.25 * (h * h) + b * b)
-        out[i, 2] = math.sqrt(lam if lam >= 0.0 or lam != lam else 0.0)   # np.maximum(lam, 0.0): NaN stays NaN
+        out[i, 2] = math.sqrt(lam if lam >= 0.0 or math.isnan(lam) else 0.0)   # np.maximum(lam, 0.0): NaN stays
     return out
 
 
@@ -525,6 +525,11 @@ class Tracker:
     def last_report_s(self, ident: str) -> float:
         """Source time of the newest report applied to a track (s)."""
         return self._tracks[ident].t_s
+
+    def last_reports_s(self) -> dict[str, float]:
+        """{ident: :meth:`last_report_s`} of every track, in ident order (the node's per-cycle account)."""
+        tracks = self._tracks
+        return {i: tracks[i].t_s for i in sorted(tracks)}
 
     def expire(self, t_s: float, keep: Collection[str] = ()) -> list[str]:
         """Drop contacts whose last report is older than t_s - expiry_s; returns their idents.

@@ -333,9 +333,9 @@ class Node:
                              self.options.hull_radius_m, t_s)                                  # inside-hull refusal
         obstacles = self.tracker.obstacles_at(t_s)
         g = self.settings.guidance
+        own_ne, band_m = (float(eta[0]), float(eta[1])), g.d_cr_m + g.hysteresis_m   # once, not per contact
         in_band = {ob.ident for ob in obstacles       # a contact lost in here is held, not dropped
-                   if disc_separation_m(eta[:2], self.options.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m)
-                   <= g.d_cr_m + g.hysteresis_m}
+                   if disc_separation_m(own_ne, self.options.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m) <= band_m}
         gone = set(self.tracker.expire(t_s, keep=in_band))
         for ident in sorted(gone):
             self.log(f"contact {ident} not heard for {self.settings.tracking.expiry_s:g} s: dropped")
@@ -345,8 +345,7 @@ class Node:
                             f"COLAV {what} not heard {self.settings.tracking.expiry_s:g} s: dropped")
         if gone:
             obstacles = [ob for ob in obstacles if ob.ident not in gone]
-        for severity, text in self.ais.account(t_s, {i: self.tracker.last_report_s(i) for i in self.tracker.idents},
-                                               in_band):
+        for severity, text in self.ais.account(t_s, self.tracker.last_reports_s(), in_band):
             self.log(text)
             if self.link_ok:
                 self.output.say(severity, text)
