@@ -52,6 +52,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Collection
 
+import numba
 import numpy as np
 from scipy.stats import chi2
 
@@ -181,6 +182,11 @@ class _Track:
     candidate_count: int = 0
 
 
+_EYE2, _EYE4, _H_POS = np.eye(2), np.eye(4), np.eye(2, 4)   # read-only: built once, not four times a report
+for _a in (_EYE2, _EYE4, _H_POS):
+    _a.setflags(write=False)
+
+
 def transition(dt_s: float) -> np.ndarray:
     """Constant-velocity transition F(dt) (4, 4) for x = [n, e, v_n, v_e]."""
     f = np.eye(4)
@@ -214,9 +220,16 @@ def kalman_update(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: np.ndarray,
     ``update(x, P, z, R, H)`` with its own products, without its argument handling (x 1-D, z (m,))."""
     y = z - np.dot(h, x)
     s_mat = np.dot(np.dot(h, p), h.T) + r
+    return _gain_update(x, p, y, s_mat, r, h)
+
+
+def _gain_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, s_mat: np.ndarray, r: np.ndarray,
+                 h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rest of :func:`kalman_update` from its innovation y (m,) and innovation covariance s_mat (m, m),
+    which the gate has computed already (the same products)."""
     k = np.dot(np.dot(p, h.T), np.linalg.inv(s_mat))
     x = x + np.dot(k, y)
-    i_kh = np.eye(4) - np.dot(k, h)
+    i_kh = _EYE4 - np.dot(k, h)
     return x, np.dot(np.dot(i_kh, p), i_kh.T) + np.dot(np.dot(k, r), k.T)
 
 
@@ -238,6 +251,47 @@ def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
     b = p[0, 1] + dt * (p[0, 3] + p[2, 1]) + dt * dt * p[2, 3]
     lam = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
     return pos, np.array([x2, x3]), math.sqrt(max(lam, 0.0))
+
+
+@numba.njit(cache=True)
+def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
+    """Predicted position and sigma_pos of N tracks: (N, 3) [n, e, sigma]. x (N, 4), p (N, 16) row-major P,
+    dt (N,) s, qn (N,) = q |dt|^3 / 3. The numpy column formula it replaced, operation for operation (the same
+    numbers to the bit, test_tracking checks it; numba contracts no multiply-add): ~50 numpy calls, ~30 us a cycle."""
+    n = x.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        t = dt[i]
+        out[i, 0] = x[i, 0] + t * x[i, 2]
+        out[i, 1] = x[i, 1] + t * x[i, 3]
+        a = p[i, 0] + t * (p[i, 2] + p[i, 8]) + t * t * p[i, 10] + qn[i]
+        d = p[i, 5] + t * (p[i, 7] + p[i, 13]) + t * t * p[i, 15] + qn[i]
+        b = p[i, 1] + t * (p[i, 3] + p[i, 9]) + t * t * p[i, 11]
+        h = a - d
+        lam = 0.5 * (a + d) + math.sqrt(0.25 * (h * h) + b * b)
+        out[i, 2] = math.sqrt(lam if lam >= 0.0 or math.isnan(lam) else 0.0)   # np.maximum(lam, 0.0): NaN stays
+    return out
+
+
+def _disc_growth_mps(p: np.ndarray, dt: np.ndarray, sigma: np.ndarray, accel_psd_m2ps3: float,
+                     k: float) -> np.ndarray:
+    """d(k sigma_pos)/dt (N,) m/s of N tracks predicted dt (N,) s ahead, P (N, 16) row-major: the disc's growth
+    until the next report. d lambda_max/dt = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root, root =
+    sqrt((a - d)^2 / 4 + b^2) (root 0: the derivative matrix's own largest eigenvalue); sigma' = lambda' / 2 sigma."""
+    qn = accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
+    a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
+    d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
+    b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
+    root = np.sqrt(0.25 * (a - d) ** 2 + b * b)
+    qd = accel_psd_m2ps3 * dt * np.abs(dt)
+    da = p[:, 2] + p[:, 8] + 2.0 * dt * p[:, 10] + qd
+    dd = p[:, 7] + p[:, 13] + 2.0 * dt * p[:, 15] + qd
+    db = p[:, 3] + p[:, 9] + 2.0 * dt * p[:, 11]
+    tied = root < 1e-12
+    dlam = 0.5 * (da + dd) + np.where(tied, np.sqrt(0.25 * (da - dd) ** 2 + db * db),
+                                      (0.25 * (a - d) * (da - dd) + b * db) / np.where(tied, 1.0, root))
+    ok = sigma > 1e-12
+    return np.where(ok, np.maximum(k * dlam / (2.0 * np.where(ok, sigma, 1.0)), 0.0), 0.0)
 
 
 def threat_keys(rel_pos_m: np.ndarray, rel_vel_mps: np.ndarray, reach_m: np.ndarray,
@@ -316,16 +370,16 @@ class Tracker:
         s = self.settings
         pos_var = (s.default_pos_sigma_m if r.pos_sigma_m is None else r.pos_sigma_m) ** 2
         if r.vel_ned_mps is None:
-            return np.asarray(r.pos_ned_m, float), np.eye(2, 4), pos_var * np.eye(2)
+            return np.asarray(r.pos_ned_m, float), _H_POS, pos_var * _EYE2
         if r.vel_cov_ned_mps2 is not None:
             vel_cov = np.asarray(r.vel_cov_ned_mps2, float)
         else:
-            vel_cov = (s.default_vel_sigma_mps if r.vel_sigma_mps is None else r.vel_sigma_mps) ** 2 * np.eye(2)
+            vel_cov = (s.default_vel_sigma_mps if r.vel_sigma_mps is None else r.vel_sigma_mps) ** 2 * _EYE2
         cov = np.zeros((4, 4))
-        cov[:2, :2] = pos_var * np.eye(2)
+        cov[:2, :2] = pos_var * _EYE2
         cov[2:, 2:] = vel_cov
         z = np.concatenate([np.asarray(r.pos_ned_m, float), np.asarray(r.vel_ned_mps, float)])
-        return z, np.eye(4), cov
+        return z, _EYE4, cov
 
     def _initial(self, r: Report) -> tuple[np.ndarray, np.ndarray]:
         z, h, cov = self._measurement(r)
@@ -345,13 +399,13 @@ class Tracker:
         """Predict (x, P) from t_s to r.t_s and apply r; None if gated."""
         x, p = predict_state(x, p, r.t_s - t_s, self.settings.accel_psd_m2ps3)
         z, h, cov = self._measurement(r)
+        y = z - np.dot(h, x)                          # kalman_update's innovation and its covariance, once
+        s_mat = np.dot(np.dot(h, p), h.T) + cov       # for the gate and the update (the same BLAS calls as @)
         if gate:
-            y = z - h @ x
-            s_mat = h @ p @ h.T + cov
             d2 = float(y @ np.linalg.solve(s_mat, y))
             if d2 > gate_threshold(self.settings.gate_probability, len(z)):
                 return None
-        return kalman_update(x, p, z, cov, h)
+        return _gain_update(x, p, y, s_mat, cov, h)
 
     def _new_track(self, r: Report) -> _Track:
         x, p = self._initial(r)
@@ -480,34 +534,25 @@ class Tracker:
         x = np.array([tr.x for tr in tracks])                      # (N, 4)
         p = np.array([tr.p for tr in tracks]).reshape(-1, 16)      # (N, 16): row-major (4, 4)
         dt = t_s - np.array([tr.t_s for tr in tracks])             # (N,)
-        pos = x[:, :2] + dt[:, None] * x[:, 2:]
+        # numpy's array power (a SIMD pow: not libm's, not x*x*x, to the last bit), so it stays numpy's
         qn = self.settings.accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
-        a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
-        d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
-        b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
-        root = np.sqrt(0.25 * (a - d) ** 2 + b * b)
-        lam = np.maximum(0.5 * (a + d) + root, 0.0)
-        sigma_a = np.sqrt(lam)
-        sigma = sigma_a.tolist()
-        # d sigma / dt (the disc's growth until the next report): d lambda / dt of the largest eigenvalue,
-        # lambda' = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root (root 0: the derivative matrix's own)
-        qd = self.settings.accel_psd_m2ps3 * dt * np.abs(dt)
-        da = p[:, 2] + p[:, 8] + 2.0 * dt * p[:, 10] + qd
-        dd = p[:, 7] + p[:, 13] + 2.0 * dt * p[:, 15] + qd
-        db = p[:, 3] + p[:, 9] + 2.0 * dt * p[:, 11]
-        tied = root < 1e-12
-        dlam = 0.5 * (da + dd) + np.where(tied, np.sqrt(0.25 * (da - dd) ** 2 + db * db),
-                                          (0.25 * (a - d) * (da - dd) + b * db) / np.where(tied, 1.0, root))
+        pos_sigma = _predicted_discs(x, p, dt, qn)                 # (N, 3): the ~50 numpy calls on (N,) columns
+        sigma = pos_sigma[:, 2].tolist()
         k = self.settings.disc_sigma_factor
-        growth = np.where(sigma_a > 1e-12, np.maximum(k * dlam / (2.0 * np.where(sigma_a > 1e-12, sigma_a, 1.0)),
-                                                      0.0), 0.0).tolist()
+        growth = _disc_growth_mps(p, dt, pos_sigma[:, 2], self.settings.accel_psd_m2ps3, k).tolist()
         # rows by iteration (views, as pos[i] and x[i, 2:] were; a third of the cost at 20 contacts)
         return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i, g_i)
-                for ident, tr, pos_i, vel_i, s_i, g_i in zip(idents, tracks, pos, x[:, 2:], sigma, growth)]
+                for ident, tr, pos_i, vel_i, s_i, g_i in zip(idents, tracks, pos_sigma[:, :2], x[:, 2:], sigma,
+                                                             growth)]
 
     def last_report_s(self, ident: str) -> float:
         """Source time of the newest report applied to a track (s)."""
         return self._tracks[ident].t_s
+
+    def last_reports_s(self) -> dict[str, float]:
+        """{ident: :meth:`last_report_s`} of every track, in ident order (the node's per-cycle account)."""
+        tracks = self._tracks
+        return {i: tracks[i].t_s for i in sorted(tracks)}
 
     def expire(self, t_s: float, keep: Collection[str] = ()) -> list[str]:
         """Drop contacts whose last report is older than t_s - expiry_s; returns their idents.

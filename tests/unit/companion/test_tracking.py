@@ -470,3 +470,69 @@ def test_that_the_filter_arithmetic_is_filterpys_predict_update_and_q_to_the_bit
         xu_ref, pu_ref = update(xp, pp, z, r, h)
         xu, pu = kalman_update(xp, pp, z, r, h)
         assert xu.tobytes() == xu_ref.tobytes() and pu.tobytes() == pu_ref.tobytes()
+
+
+def _numpy_predicted_discs(x, p, dt, qn):
+    """obstacles_at's column formula before its kernel (session 12's code): the bit-for-bit reference."""
+    pos = x[:, :2] + dt[:, None] * x[:, 2:]
+    a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
+    d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
+    b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
+    return pos, np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0))
+
+
+def test_that_the_compiled_track_prediction_is_the_numpy_column_formula_to_the_bit():
+    from companion.tracking import _predicted_discs
+    rng = np.random.default_rng(14)
+    for n in (1, 2, 3, 7, 20, 200):
+        for scale in (1e-3, 1.0, 1e3):
+            x = rng.normal(size=(n, 4)) * scale
+            a = rng.normal(size=(n, 4, 4)) * scale
+            p = (a @ a.transpose(0, 2, 1)).reshape(n, 16) + rng.normal(size=(n, 16)) * 1e-3 * scale  # not symmetric
+            dt = rng.normal(size=n) * 20.0
+            dt[: n // 3] = 0.0
+            qn = 0.005 * np.abs(dt) ** 3 / 3.0
+            out = _predicted_discs(x, p, dt, qn)
+            pos, sigma = _numpy_predicted_discs(x, p, dt, qn)
+            assert out[:, :2].tobytes() == pos.tobytes()
+            assert out[:, 2].tobytes() == sigma.tobytes()
+    # a covariance whose largest eigenvalue rounds below zero, a zero, and a NaN: np.maximum's answers
+    x, dt = np.zeros((3, 4)), np.zeros(3)
+    p = np.zeros((3, 16))
+    p[0, [0, 5]] = -1e-300
+    p[2, 0] = np.nan
+    out = _predicted_discs(x, p, dt, np.zeros(3))
+    assert out[:, 2].tobytes() == _numpy_predicted_discs(x, p, dt, np.zeros(3))[1].tobytes()
+    assert math.isnan(out[2, 2]) and out[0, 2] == 0.0
+
+
+def test_that_the_gate_and_update_is_predict_then_kalman_update_to_the_bit_with_the_gate_on_its_own_products():
+    """_gate_and_update computes the innovation and its covariance once, with np.dot, for the gate and the
+    update: the same (x, P) as predict_state + kalman_update, and the same gate decision as with @, on
+    reports of both sizes (zeros of either sign included)."""
+    from companion.tracking import gate_threshold, kalman_update, predict_state
+    rng = np.random.default_rng(5)
+    settings = TrackingSettings()
+    tracker = Tracker(settings)
+    gated = 0
+    for i in range(400):
+        x = rng.normal(size=4) * 10.0
+        x[rng.random(4) < 0.2] = -0.0
+        a = rng.normal(size=(4, 4))
+        p = a @ a.T + 0.1 * np.eye(4)
+        dt = float(rng.uniform(-2.0, 5.0))
+        vel = None if i % 3 == 0 else x[2:] + rng.normal(size=2) * (3.0 if i % 7 == 0 else 0.3)
+        rep = Report("mmsi:1", 10.0 + dt, x[:2] + rng.normal(size=2) * (30.0 if i % 5 == 0 else 2.0), vel, 3.5, 2.0,
+                     pos_sigma_m=float(rng.uniform(0.5, 5.0)))
+        got = tracker._gate_and_update(10.0, x, p, rep)
+        xp, pp = predict_state(x, p, rep.t_s - 10.0, settings.accel_psd_m2ps3)
+        z, h, cov = tracker._measurement(rep)
+        y = z - h @ xp
+        d2 = float(y @ np.linalg.solve(h @ pp @ h.T + cov, y))
+        if d2 > gate_threshold(settings.gate_probability, len(z)):
+            assert got is None
+            gated += 1
+            continue
+        want = kalman_update(xp, pp, z, cov, h)
+        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
+    assert 20 < gated < 300
