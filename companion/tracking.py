@@ -135,7 +135,7 @@ def cog_sog_velocity(cog_rad: float, sog_mps: float, cog_sigma_rad: float,
     c, s = math.cos(cog_rad), math.sin(cog_rad)
     vel = np.array([sog_mps * c, sog_mps * s])
     jac = np.array([[c, -sog_mps * s], [s, sog_mps * c]])  # d(v_n, v_e) / d(sog, cog)
-    cov = jac @ np.diag([sog_sigma_mps**2, cog_sigma_rad**2]) @ jac.T
+    cov = jac @ np.array([[sog_sigma_mps**2, 0.0], [0.0, cog_sigma_rad**2]]) @ jac.T   # np.diag's matrix
     return vel, cov
 
 

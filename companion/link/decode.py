@@ -41,6 +41,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as _mavlink
 
 from companion.link.settings import LinkSettings
+from companion.records import fast_init
 from companion.geometry import body_to_ned, ned_to_body, wrap_pi
 from companion.tracking import Report, cog_sog_velocity
 
@@ -187,6 +188,7 @@ def decode_mission_item(msg) -> MissionItem:
     return MissionItem(int(msg.seq), int(msg.command), lat, lon)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class AisContact:
     """One AIS_VESSEL, sized and with its velocity (NED) and covariance if it gave one."""

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from companion.control.allocation import AllocationResult
+from companion.link.decode import AisContact
 from companion.guidance.avoidance import AvoidanceResult, ConeAvoidance
 from companion.guidance.colregs import ColregsMemory, ContactMemory
 from companion.obstacle import Obstacle
@@ -16,7 +17,7 @@ from companion.pilot import PilotMemory, PilotOutput, VelocityPlan
 from companion.records import fast_init
 from companion.tracking import Report
 
-RECORDS = (AllocationResult, AvoidanceResult, ConeAvoidance, ColregsMemory, ContactMemory, Obstacle, PilotMemory,
+RECORDS = (AisContact, AllocationResult, AvoidanceResult, ConeAvoidance, ColregsMemory, ContactMemory, Obstacle, PilotMemory,
            PilotOutput, Report, VelocityPlan)
 
 
