@@ -70,7 +70,8 @@ def test_that_every_record_of_the_step_keeps_its_signature_and_stays_frozen():
         assert "__slots__" in cls.__dict__ and cls.__dataclass_params__.frozen
     ob = Obstacle("a", np.zeros(2), np.ones(2), 3.5, 2.0)
     assert _state(ob) == {"ident": "a", "pos_ned_m": ob.pos_ned_m, "vel_ned_mps": ob.vel_ned_mps,
-                          "disc_radius_m": 3.5, "hull_radius_m": 2.0, "pos_sigma_m": 0.0}
+                          "disc_radius_m": 3.5, "hull_radius_m": 2.0, "pos_sigma_m": 0.0,
+                          "disc_growth_mps": 0.0}
     with pytest.raises(dataclasses.FrozenInstanceError):
         ob.disc_radius_m = 1.0
     mem = ColregsMemory({"a": ContactMemory("give_way", 1.0, 5.0)})
