@@ -164,7 +164,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     risk = g.trigger == "risk"
     ttc = math.inf
     ttc_band = math.inf     # what the time band compares (a contact faster than us: scaled, below)
-    faster = None          # per contact in range: _faster_than_us (asked again by the look-ahead)
+    faster = None          # per contact in range: _faster_mask (asked again by the look-ahead)
     if risk and in_range:   # min over in_range of time_to_contact_s at both velocities, compiled
         ttc = ttc_band = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
         # A contact faster than our top speed enters the band at the look-ahead's horizon (two band times),
@@ -346,16 +346,10 @@ def escape_envelope(params: PilotParams) -> escape_lookahead.Envelope:
                                      top_speed_mps=params.settings.guidance.max_speed_mps, lag_s=1.5)
 
 
-def _faster_than_us(g, ob: Obstacle, latched: frozenset[str]) -> bool:
-    """A contact (not a zone) faster than our top speed; one counted so last step stays so down to
-    ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the look-ahead ask the same question."""
-    return not is_zone_ident(ob.ident) and ob.speed_mps > g.max_speed_mps - (
-        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)
-
-
 def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latched: frozenset[str]) -> tuple:
-    """_faster_than_us of each obstacle, its speed from the stacked velocities (k, 2) (the same floats: one
-    tolist, not two numpy scalars an obstacle; ~1 us a contact, asked twice a step)."""
+    """Per obstacle: a contact (not a zone) faster than our top speed, its speed from vel_ned_mps (k, 2); one
+    counted so last step (latched) stays so down to ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the
+    look-ahead ask the same question (the band's answer is kept in VelocityPlan.faster)."""
     top = g.max_speed_mps
     return tuple(not is_zone_ident(ob.ident) and math.hypot(vn, ve) > top - (
         ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)
@@ -369,8 +363,8 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     held, the look-ahead's velocity answers. (avoidance, rules, unavoidable, escape held, contacts counted
     faster: latched with ESCAPE_FAST_HYSTERESIS_MPS)."""
     g = params.settings.guidance
-    mask = plan.faster if plan.faster is not None else [_faster_than_us(g, ob, memory.escape_fast)
-                                                        for ob in plan.obstacles]
+    mask = plan.faster if plan.faster is not None else _faster_mask(
+        g, plan.obstacles, np.array([ob.vel_ned_mps for ob in plan.obstacles]).reshape(-1, 2), memory.escape_fast)
     fast = [ob for ob, f in zip(plan.obstacles, mask) if f]
     fast_ids = frozenset(ob.ident for ob in fast)
     if not fast:

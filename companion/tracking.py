@@ -255,11 +255,12 @@ def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
 
 @numba.njit(cache=True)
 def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
-    """Predicted position and sigma_pos of N tracks: (N, 3) [n, e, sigma]. x (N, 4), p (N, 16) row-major P,
-    dt (N,) s, qn (N,) = q |dt|^3 / 3. The numpy column formula it replaced, operation for operation (the same
+    """Predicted position and sigma_pos of N tracks, and the predicted position covariance's entries:
+    (N, 6) [n, e, sigma, a = P_nn, d = P_ee, b = P_ne]. x (N, 4), p (N, 16) row-major P, dt (N,) s,
+    qn (N,) = q |dt|^3 / 3. The numpy column formula it replaced, operation for operation (the same
     numbers to the bit, test_tracking checks it; numba contracts no multiply-add): ~50 numpy calls, ~30 us a cycle."""
     n = x.shape[0]
-    out = np.empty((n, 3))
+    out = np.empty((n, 6))
     for i in range(n):
         t = dt[i]
         out[i, 0] = x[i, 0] + t * x[i, 2]
@@ -270,18 +271,18 @@ def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
         h = a - d
         lam = 0.5 * (a + d) + math.sqrt(0.25 * (h * h) + b * b)
         out[i, 2] = math.sqrt(lam if lam >= 0.0 or math.isnan(lam) else 0.0)   # np.maximum(lam, 0.0): NaN stays
+        out[i, 3] = a
+        out[i, 4] = d
+        out[i, 5] = b
     return out
 
 
-def _disc_growth_mps(p: np.ndarray, dt: np.ndarray, sigma: np.ndarray, accel_psd_m2ps3: float,
+def _disc_growth_mps(p: np.ndarray, dt: np.ndarray, predicted: np.ndarray, accel_psd_m2ps3: float,
                      k: float) -> np.ndarray:
-    """d(k sigma_pos)/dt (N,) m/s of N tracks predicted dt (N,) s ahead, P (N, 16) row-major: the disc's growth
-    until the next report. d lambda_max/dt = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root, root =
+    """d(k sigma_pos)/dt (N,) m/s of N tracks predicted dt (N,) s ahead, P (N, 16) row-major, ``predicted`` the
+    (N, 6) of :func:`_predicted_discs` (its sigma, a, d, b): the disc's growth until the next report. d lambda_max/dt = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root, root =
     sqrt((a - d)^2 / 4 + b^2) (root 0: the derivative matrix's own largest eigenvalue); sigma' = lambda' / 2 sigma."""
-    qn = accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
-    a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
-    d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
-    b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
+    sigma, a, d, b = predicted[:, 2], predicted[:, 3], predicted[:, 4], predicted[:, 5]
     root = np.sqrt(0.25 * (a - d) ** 2 + b * b)
     qd = accel_psd_m2ps3 * dt * np.abs(dt)
     da = p[:, 2] + p[:, 8] + 2.0 * dt * p[:, 10] + qd
@@ -536,10 +537,10 @@ class Tracker:
         dt = t_s - np.array([tr.t_s for tr in tracks])             # (N,)
         # numpy's array power (a SIMD pow: not libm's, not x*x*x, to the last bit), so it stays numpy's
         qn = self.settings.accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
-        pos_sigma = _predicted_discs(x, p, dt, qn)                 # (N, 3): the ~50 numpy calls on (N,) columns
+        pos_sigma = _predicted_discs(x, p, dt, qn)                 # (N, 6): the ~50 numpy calls on (N,) columns
         sigma = pos_sigma[:, 2].tolist()
         k = self.settings.disc_sigma_factor
-        growth = _disc_growth_mps(p, dt, pos_sigma[:, 2], self.settings.accel_psd_m2ps3, k).tolist()
+        growth = _disc_growth_mps(p, dt, pos_sigma, self.settings.accel_psd_m2ps3, k).tolist()
         # rows by iteration (views, as pos[i] and x[i, 2:] were; a third of the cost at 20 contacts)
         return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i, g_i)
                 for ident, tr, pos_i, vel_i, s_i, g_i in zip(idents, tracks, pos_sigma[:, :2], x[:, 2:], sigma,
