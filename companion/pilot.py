@@ -448,9 +448,15 @@ def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
     """
     if not any(ob.disc_growth_mps > 0.0 for ob in obstacles):
         return obstacles, stacked
-    grown = [replace(ob, disc_radius_m=ob.disc_radius_m + min(h_s * ob.disc_growth_mps, GROWTH_LEAD_CAP_M))
+    # Each grown Obstacle built by its (fast_init) constructor, not dataclasses.replace (~2 us a contact, 40 % of a
+    # 200-contact step), and the stacked arrays from the caller's: the same positions and velocities, new radii.
+    cap = GROWTH_LEAD_CAP_M
+    grown = [Obstacle(ob.ident, ob.pos_ned_m, ob.vel_ned_mps, ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap),
+                      ob.hull_radius_m, ob.pos_sigma_m, ob.disc_growth_mps)
              if ob.disc_growth_mps > 0.0 else ob for ob in obstacles]
-    return grown, (stack_obstacles(grown) if stacked is not None else None)
+    if stacked is None:
+        return grown, None
+    return grown, (stacked[0], stacked[1], np.array([ob.disc_radius_m for ob in grown], dtype=float))
 
 
 def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, heading_rad: float):
