@@ -350,10 +350,14 @@ def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latc
     """Per obstacle: a contact (not a zone) faster than our top speed, its speed from vel_ned_mps (k, 2); one
     counted so last step (latched) stays so down to ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the
     look-ahead ask the same question (the band's answer is kept in VelocityPlan.faster)."""
-    top = g.max_speed_mps
-    return tuple(not is_zone_ident(ob.ident) and math.hypot(vn, ve) > top - (
-        ESCAPE_FAST_HYSTERESIS_MPS if ob.ident in latched else 0.0)
-        for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
+    top, hypot = g.max_speed_mps, math.hypot
+    # the speed test first (most contacts are slower: the ident's tests are skipped); top - 0.0 is top
+    if not latched:
+        return tuple(hypot(vn, ve) > top and not is_zone_ident(ob.ident)
+                     for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
+    low = top - ESCAPE_FAST_HYSTERESIS_MPS
+    return tuple(hypot(vn, ve) > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
+                 for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
 
 
 def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,
