@@ -19,8 +19,9 @@ import numpy as np
 def compile_kernels() -> float:
     """Compile (or load) every kernel the pilot step, the allocation and the vessel model call; seconds taken."""
     t0 = time.perf_counter()
-    from companion.control.allocation import allocate
+    from companion.control.allocation import allocate, allocator
     from companion.control.feedback_linearization import ControlSettings, pd_feedback_linearization
+    from companion.control.pd_allocation import pd_allocate
     from companion.guidance.avoidance import avoid_cones, redundant_cutoffs
     from companion.guidance.colregs import _alteration_search, _manoeuvre_turn, _risk_screen
     from companion.obstacle import Obstacle
@@ -38,6 +39,8 @@ def compile_kernels() -> float:
     state_derivative(model, z, z, z)
     coriolis_damping_force(model, z)
     pd_feedback_linearization(model, z, z, z, 1.0, ControlSettings())
+    pd_allocate(model, z, z, z, 1.0, ControlSettings(), allocator(vc.actuator, vc.allocation),
+                np.zeros(len(vc.actuator)))   # the pilot's one call of eq. 4 and eq. 6-7
     rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
     for side, astern in ((1, True), (-1, False)):
         _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)

@@ -16,7 +16,8 @@ import numba
 import numpy as np
 
 from companion.control.allocation import AllocationResult, Allocator
-from companion.control.feedback_linearization import pd_feedback_linearization, via_point
+from companion.control.feedback_linearization import via_point
+from companion.control.pd_allocation import pd_allocate
 from companion.guidance import colregs
 from companion.guidance import escape as escape_lookahead
 from companion.guidance.avoidance import RULE_DEPARTURE_COST, AvoidanceResult, Side, avoid, avoid_cones
@@ -314,9 +315,9 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
     eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
-    tau, tau_unsat = pd_feedback_linearization(params.model, eta, nu, eta_ref, omega, s.control)
     az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
-    alloc = params.allocator.allocate(tau, az_prev, warm=memory.allocation)
+    tau, tau_unsat, alloc = pd_allocate(params.model, eta, nu, eta_ref, omega, s.control, params.allocator, az_prev,
+                                        warm=memory.allocation)    # eq. 4, then eq. 6-7: one compiled call
     out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
