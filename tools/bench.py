@@ -188,29 +188,41 @@ def bench_step(n: int, rng, settings=None) -> dict:
     return {**_stats(samples), "cpu": _stats(cpu)}   # cpu: this thread's CPU time (the companion cycle's unit)
 
 
-def case2(make=allocation.Allocator, settings=None) -> tuple[dict, dict]:
+def case2(make=allocation.Allocator, settings=None, passes: int = 1) -> tuple[dict, dict]:
     """Real-time factor of paper Case 2 ({wall, cpu}: simulated seconds per wall second, and per
     second of this thread's CPU time, which a loaded machine's preemption does not inflate), and one
     allocation call timed on the exact inputs the pilot gave it there (each vessel's tau and
-    previous azimuths, replayed in order)."""
+    previous azimuths, replayed in order). With ``passes`` > 1 the replay is repeated (the same calls: the
+    allocator keeps no state) and ``cpu_best_of_<passes>`` is each call's least thread CPU time over the passes: the
+    call's own cost, less what other processes' cache evictions add to it on a shared machine (the other
+    figures are the first pass's)."""
     from tools.run_scenario import run
     c0 = time.thread_time()
     res = run(load_scenario("config/scenarios/paper_case2.toml"), load_settings() if settings is None else settings)
     cpu_s = time.thread_time() - c0
     vc = load_vessel("cybership2")
     alloc = make(vc.actuator, vc.allocation)
-    samples, cpu = [], []
-    for outs in res.outputs.values():
-        az, warm = np.zeros(len(vc.actuator)), None
-        for o in outs:
-            c0, t0 = time.thread_time_ns(), time.perf_counter()
-            warm = alloc.allocate(o.tau_body, az, warm=warm)    # warm-started from the replay's previous call
-            samples.append((time.perf_counter() - t0) * 1e6)
-            cpu.append((time.thread_time_ns() - c0) * 1e-3)
-            az = o.allocation.azimuth_rad
+    samples, cpu, best = [], [], None
+    for _ in range(passes):
+        this = []
+        for outs in res.outputs.values():
+            az, warm = np.zeros(len(vc.actuator)), None
+            for o in outs:
+                c0, t0 = time.thread_time_ns(), time.perf_counter()
+                warm = alloc.allocate(o.tau_body, az, warm=warm)    # warm-started from the replay's previous call
+                wall_us, cpu_us = (time.perf_counter() - t0) * 1e6, (time.thread_time_ns() - c0) * 1e-3
+                this.append(cpu_us)
+                if best is None:
+                    samples.append(wall_us)
+                    cpu.append(cpu_us)
+                az = o.allocation.azimuth_rad
+        best = this if best is None else [min(a, b) for a, b in zip(best, this)]
     # this thread's CPU time as well: on a shared machine the wall-clock p99 is mostly preemption
     rtf = {"wall": round(res.t_s[-1] / res.wall_s, 1), "cpu": round(res.t_s[-1] / cpu_s, 1)}
-    return rtf, {**_stats(samples), "cpu": _stats(cpu)}
+    out = {**_stats(samples), "cpu": _stats(cpu)}
+    if passes > 1:
+        out[f"cpu_best_of_{passes}"] = _stats(best)
+    return rtf, out
 
 
 def ratios(result: dict) -> dict:
@@ -224,6 +236,8 @@ def ratios(result: dict) -> dict:
         "allocation_median_over_qp": round(result["allocation_us"]["median"] / qp, 2),
         "allocation_p99_over_qp": round(result["allocation_us"]["p99"] / qp, 2),
         "allocation_cpu_p99_over_qp": round(result["allocation_us"]["cpu"]["p99"] / qp, 2),
+        # beside the goal: each call's least CPU time over three replays (what the machine's load adds, left out)
+        "allocation_cpu_best_of_3_p99_over_qp": round(result["allocation_us"]["cpu_best_of_3"]["p99"] / qp, 2),
         "allocation_random_walk_median_over_qp": round(result["allocation_random_walk_us"]["median"] / qp, 2),
         "allocation_random_walk_p99_over_qp": round(result["allocation_random_walk_us"]["p99"] / qp, 2),
         "step_median_over_qp": round(result["step_us"]["median"] / qp, 2),
@@ -270,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         "step_us": bench_step(n, rng),
         "step_daqp_us": bench_step(n, np.random.default_rng(2024), with_qp_backend(load_settings(), "daqp")),
     }
-    result["realtime_factor_case2"], result["allocation_us"] = case2()
+    result["realtime_factor_case2"], result["allocation_us"] = case2(passes=3)
     result["allocation_uncompiled_us"] = bench_allocation_uncompiled()
     prev = {"allocation_random_walk_us": bench_allocation(n, np.random.default_rng(7), PreviousAllocator)}
     previous = with_qp_backend(load_settings(), PREVIOUS_QP_BACKEND)
