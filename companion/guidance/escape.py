@@ -14,7 +14,9 @@ constant-velocity prediction of every contact:
                   (a zone edge: the half-plane it stands for)
 
 The answer is the candidate velocity s_c (cos psi_c, sin psi_c) of least |V_c - U'|^2 among those
-whose clearance is at least ``clearance_m`` (the previous answer gets ``hold_cost`` of credit and
+whose clearance is at least ``clearance_m`` and, where any is, that end out of the faster contacts' path
+(``terminal_obstacles``: stopped where the track ends, clear of each for ``terminal_s`` more; Rule 17(b))
+(the previous answer gets ``hold_cost`` of credit and
 ``hold_clearance_m`` of slack: no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
 over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks), or the previous answer
 while its clearance is within ``hold_clearance_m`` of the largest (under AIS noise near-equal courses on either side
@@ -111,7 +113,8 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
                     own_vel_ned_mps: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle], *,
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
                     hold_cost: float = 0.01, hold_clearance_m: float = 0.0,
-                    hold_max_cpa_m: float | None = None) -> EscapeChoice:
+                    hold_max_cpa_m: float | None = None, terminal_s: float = 0.0,
+                    terminal_obstacles: Sequence[Obstacle] = ()) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
     acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step)."""
@@ -143,9 +146,23 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     V = np.stack([S * np.cos(C), S * np.sin(C)], axis=-1)
     cost = np.sum((V - U) ** 2, axis=1)
     safe = clear >= clearance_m
+    out_of_path = None
+    if terminal_s > 0.0 and terminal_obstacles:
+        # out of its path at the end (Rule 17(b)): stopped where the manoeuvre ends, still clear of each faster
+        # contact over terminal_s more. Running ahead of a contact about as fast as us on its own track keeps
+        # the clearance over the horizon only, and was held for 200 s (fast-5-01425, fast-8-02171: no arrival)
+        tt = np.arange(0.0, terminal_s + 1e-9, STEP_S)
+        moved = [Obstacle(ob.ident, ob.pos_ned_m + ob.vel_ned_mps * horizon_s, ob.vel_ned_mps, ob.disc_radius_m,
+                          ob.hull_radius_m) for ob in terminal_obstacles if not is_zone_ident(ob.ident)]
+        out_of_path = track_clearance_m(np.repeat(tracks[:, -1:], len(tt), axis=1), tt, own_disc_radius_m,
+                                        moved) >= 0.0
+        if (safe & out_of_path).any():
+            safe &= out_of_path
+        else:
+            out_of_path = None
     if previous is not None:
         cost[-1] -= hold_cost
-        safe[-1] = clear[-1] >= clearance_m - hold_clearance_m
+        safe[-1] = clear[-1] >= clearance_m - hold_clearance_m and (out_of_path is None or out_of_path[-1])
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
     elif previous is not None and clear[-1] >= clear.max() - (slack := hold_clearance_m if hold_max_cpa_m is None

@@ -177,3 +177,31 @@ def test_that_a_held_max_cpa_escape_that_stays_inside_the_disc_is_given_up():
                              previous=held, hold_cost=0.05, hold_clearance_m=1.0, hold_max_cpa_m=0.3)
     assert _later_clearance(held, own_vel, ob)[1] < -1.5
     assert not np.allclose(choice.vel_ned_mps, held) and _later_clearance(choice.vel_ned_mps, own_vel, ob)[1] >= 3.0
+
+
+def test_that_a_clear_escape_ends_out_of_the_faster_contacts_path():
+    # fast-5-01425, fast-8-02171: running ahead on the track of a contact barely faster than us keeps the clearance
+    # over the horizon and was held for 200 s (no arrival). Rule 17(b), out of its path: stopped where the
+    # manoeuvre ends, the faster contact must still pass clear over the next 50 s.
+    ob = contact([-14.0, 0.0], [0.58, 0.0])      # dead astern, 0.58 m/s > our 0.55, 7 m of separation
+    U, own_vel = np.array([0.4, 0.0]), np.array([0.4, 0.0])
+    kw = dict(env=ENV, horizon_s=50.0, clearance_m=3.0)
+    ahead = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], **kw)
+    assert ahead.safe and abs(ahead.vel_ned_mps[1]) < 1e-9 and ahead.vel_ned_mps[0] > 0.5    # runs ahead on its track
+
+    def stopped_clear(vel):     # stopped where the look-ahead's track toward vel ends: the contact's least separation
+        t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+        tr = unicycle_tracks(np.zeros(2), 0.0, 0.4, np.array([math.atan2(vel[1], vel[0])]),
+                             np.array([math.hypot(*vel)]), np.zeros(1), ENV, t)
+        end = tr[0, -1]
+        later = contact(ob.pos_ned_m + 50.0 * ob.vel_ned_mps, ob.vel_ned_mps)
+        return track_clearance_m(np.repeat(tr[:, -1:], len(t), axis=1), t, 3.5, [later])[0], end
+
+    assert stopped_clear(ahead.vel_ned_mps)[0] < 0.0
+    out = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], terminal_s=50.0, terminal_obstacles=[ob], **kw)
+    assert out.safe and out.clearance_m >= 3.0
+    assert stopped_clear(out.vel_ned_mps)[0] >= 0.0
+    # the escape held on the contact's track is given up for it as well
+    held = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], terminal_s=50.0, terminal_obstacles=[ob],
+                           previous=ahead.vel_ned_mps, hold_cost=0.05, hold_clearance_m=1.0, **kw)
+    assert np.allclose(held.vel_ned_mps, out.vel_ned_mps)
