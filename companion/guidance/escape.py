@@ -151,24 +151,11 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
         # out of its path at the end (Rule 17(b)): stopped where the manoeuvre ends, still clear of each faster
         # contact over terminal_s more. Running ahead of a contact about as fast as us on its own track keeps
         # the clearance over the horizon only, and was held for 200 s (fast-5-01425, fast-8-02171: no arrival)
-        # Only where the contact would then be overtaking us (Rule 13(b): it bears more than 22.5 deg abaft our beam
-        # at the end): crossing ahead of a faster crosser is judged by the clearance over the horizon alone.
         tt = np.arange(0.0, terminal_s + 1e-9, STEP_S)
-        end = tracks[:, -1]                                                   # (M, 2)
-        out_of_path = np.ones(len(C), dtype=bool)
-        for ob in terminal_obstacles:
-            if is_zone_ident(ob.ident):
-                continue
-            q = ob.pos_ned_m + ob.vel_ned_mps * horizon_s
-            rel = q - end
-            bearing = (np.arctan2(rel[:, 1], rel[:, 0]) - C + math.pi) % (2.0 * math.pi) - math.pi
-            astern = np.abs(bearing) > math.radians(112.5)
-            if not astern.any():
-                continue
-            moved = [Obstacle(ob.ident, q, ob.vel_ned_mps, ob.disc_radius_m, ob.hull_radius_m)]
-            stopped = track_clearance_m(np.repeat(tracks[astern][:, -1:], len(tt), axis=1), tt, own_disc_radius_m,
+        moved = [Obstacle(ob.ident, ob.pos_ned_m + ob.vel_ned_mps * horizon_s, ob.vel_ned_mps, ob.disc_radius_m,
+                          ob.hull_radius_m) for ob in terminal_obstacles if not is_zone_ident(ob.ident)]
+        out_of_path = track_clearance_m(np.repeat(tracks[:, -1:], len(tt), axis=1), tt, own_disc_radius_m,
                                         moved) >= 0.0
-            out_of_path[np.flatnonzero(astern)] &= stopped
         if (safe & out_of_path).any():
             safe &= out_of_path
         else:
