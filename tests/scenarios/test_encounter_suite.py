@@ -220,6 +220,7 @@ TERMINAL_REGRESSIONS = [
     ("fast", 5, 5511, True),
     ("fast", 8, 542, True),      # 1 of 2 arrived
     ("fast", 8, 1796, True),
+    ("fast", 8, 3285, True),     # 1 of 2 arrived (found later; arrives with the out-of-path check, not traced further)
 ]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement,
 # the seed-5 overlap the grown disc fixed, and the seed-8 overlap of the max-CPA tie and non-arrival of the look-ahead.
