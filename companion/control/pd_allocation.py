@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from companion.control.allocation import _NO_WARM, AllocationResult, Allocator, _allocate_packed
-from companion.control.feedback_linearization import ControlSettings, _pd_fl, _ZERO3, pd_feedback_linearization
+from companion.control.feedback_linearization import _ZERO3, ControlSettings, _pd_fl, pd_feedback_linearization
 from companion.vessel import VesselModel
 
 
