@@ -27,7 +27,7 @@ def compile_kernels() -> float:
     from companion.obstacle import Obstacle
     from companion.pilot import _least_ttc
     from companion.qp import solve_qp
-    from companion.tracking import _predicted_discs
+    from companion.tracking import Report, Tracker, TrackingSettings, _predicted_discs, cog_sog_velocity
     from companion.vessel import (VesselModel, coriolis_damping_force, load_vessel, rk4_many, rk4_step,
                                   state_derivative)
 
@@ -56,6 +56,11 @@ def compile_kernels() -> float:
                 max_speed_mps=0.5, backend="planar")   # the planar QP and the compiled cone QP
     solve_qp(np.eye(2), np.zeros(2), np.eye(2), -np.ones(2), np.ones(2), backend="planar")   # the pilot's own QPs
     _predicted_discs(np.zeros((1, 4)), np.zeros((1, 16)), np.zeros(1), np.zeros(1))   # the node's tracks, each cycle
+    tracker = Tracker(TrackingSettings())     # each report's compiled Kalman gate and update (_gate_update)
+    vel, cov = cog_sog_velocity(0.5, 0.3, 0.05, 0.1)
+    for t_s, v in ((0.0, vel), (1.0, vel), (2.0, None)):
+        tracker.update(Report("w", t_s, np.array([20.0 + 0.3 * t_s, 0.0]), v, 5.0, 2.0,
+                              vel_cov_ned_mps2=None if v is None else cov))
     return time.perf_counter() - t0
 
 

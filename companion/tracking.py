@@ -41,7 +41,9 @@ immutable (x, P) snapshots: replay needs the state before each report, and repor
 size (with or without velocity), which one fixed-size ``KalmanFilter`` object does not allow.
 :func:`predict_state`, :func:`kalman_update` and :func:`process_noise` are those three functions'
 own operations without their argument handling (the same numbers to the bit, checked against
-filterpy in test_tracking): filterpy's Q costs a Python loop over 16 entries per report.
+filterpy in test_tracking): filterpy's Q costs a Python loop over 16 entries per report. A tracker
+runs them compiled (:func:`_gate_update`: the same BLAS and LAPACK calls through numba, the same bits; ~12 us a
+report instead of ~30 us of numpy calls), and by numpy wherever a number is not finite.
 """
 
 from __future__ import annotations
@@ -233,6 +235,42 @@ def _gain_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, s_mat: np.ndarray,
     return x, np.dot(np.dot(i_kh, p), i_kh.T) + np.dot(np.dot(k, r), k.T)
 
 
+@numba.njit(cache=True)
+def _gate_update(x, p, dt, q, z, cov, h, gate, threshold):  # pragma: no cover (compiled)
+    """predict_state (q: its process_noise), the gate's Mahalanobis test and _gain_update in one compiled call, their
+    products in their order: numba's np.dot and np.linalg.solve call the same BLAS and LAPACK routines as numpy's
+    (gemm / gemv / dot, gesv; inv is gesv against the identity), which give the same bits (test_tracking checks
+    them against the numpy functions). Returns [d2, x (4), P (16, row-major), finite] (22,); d2 > threshold: gated (x and P
+    not computed), d2 is 0.0 where ``gate`` is False; out[21] is 1.0 where every number it answers with is finite
+    (else 0.0: the caller takes numpy's path, whose errors and NaNs on non-finite numbers are not numba's)."""
+    f = np.eye(4)
+    f[0, 2] = dt
+    f[1, 3] = dt
+    out = np.zeros(22)
+    xp = np.dot(f, x) + 0.0
+    pp = np.dot(np.dot(f, p), f.T) + q
+    y = z - np.dot(h, xp)
+    s_mat = np.dot(np.dot(h, pp), h.T) + cov
+    d2 = 0.0
+    if gate:
+        d2 = np.dot(y, np.linalg.solve(s_mat, y))
+        out[0] = d2
+        if d2 > threshold:
+            out[21] = 1.0 if math.isfinite(d2) else 0.0
+            return out
+    k = np.dot(np.dot(pp, h.T), np.linalg.solve(s_mat, np.eye(s_mat.shape[0])))
+    x_new = xp + np.dot(k, y)
+    i_kh = np.eye(4) - np.dot(k, h)
+    p_new = np.dot(np.dot(i_kh, pp), i_kh.T) + np.dot(np.dot(k, cov), k.T)
+    out[1:5] = x_new
+    out[5:21] = p_new.ravel()
+    finite = math.isfinite(d2)
+    for i in range(1, 21):
+        finite = finite and math.isfinite(out[i])
+    out[21] = 1.0 if finite else 0.0
+    return out
+
+
 def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
                        accel_psd_m2ps3: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Position (2,), velocity (2,) and sigma_pos = sqrt(largest eigenvalue of the 2x2 position
@@ -398,8 +436,25 @@ class Tracker:
     def _gate_and_update(self, t_s: float, x: np.ndarray, p: np.ndarray, r: Report, *, gate: bool = True
                          ) -> tuple[np.ndarray, np.ndarray] | None:
         """Predict (x, P) from t_s to r.t_s and apply r; None if gated."""
-        x, p = predict_state(x, p, r.t_s - t_s, self.settings.accel_psd_m2ps3)
         z, h, cov = self._measurement(r)
+        dt, q = r.t_s - t_s, self.settings.accel_psd_m2ps3
+        threshold = gate_threshold(self.settings.gate_probability, len(z)) if gate else 0.0
+        try:    # compiled (~30 numpy calls of ~1 us each otherwise); the numpy path below where it does not answer
+            asc = np.ascontiguousarray      # (one compiled signature: the arrays as compile_kernels gives them)
+            out = _gate_update(asc(x, float), asc(p, float), float(dt), process_noise(dt, q), asc(z, float), cov, h,
+                               bool(gate), float(threshold))
+        except np.linalg.LinAlgError:       # numba's solve refuses non-finite matrices (numpy's may not)
+            out = None
+        if out is not None and out[21] == 1.0:
+            if gate and out[0] > threshold:
+                return None
+            return out[1:5], out[5:21].reshape(4, 4)
+        return self._gate_and_update_numpy(x, p, dt, z, h, cov, gate)
+
+    def _gate_and_update_numpy(self, x: np.ndarray, p: np.ndarray, dt: float, z: np.ndarray, h: np.ndarray,
+                               cov: np.ndarray, gate: bool) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`_gate_and_update` by numpy's functions (where a number is not finite: their errors and NaNs)."""
+        x, p = predict_state(x, p, dt, self.settings.accel_psd_m2ps3)
         y = z - np.dot(h, x)                          # kalman_update's innovation and its covariance, once
         s_mat = np.dot(np.dot(h, p), h.T) + cov       # for the gate and the update (the same BLAS calls as @)
         if gate:

@@ -24,5 +24,6 @@ def test_that_signatures_sees_the_kernels_of_the_step():
     for name in ("companion.qp._planar_kernel", "companion.guidance.cone_kernel.cone_qp", "companion.pilot._least_ttc",
                  "companion.control.allocation._allocate_packed",
                  "companion.control.pd_allocation._pd_allocate", "companion.vessel._rk4",
-                 "companion.tracking._predicted_discs"):
+                 "companion.tracking._predicted_discs",
+                 "companion.tracking._gate_update"):
         assert sig[name], name   # compiled by compile_kernels (the session's conftest called it)

@@ -536,3 +536,51 @@ def test_that_the_gate_and_update_is_predict_then_kalman_update_to_the_bit_with_
         want = kalman_update(xp, pp, z, cov, h)
         assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
     assert 20 < gated < 300
+
+
+def test_that_the_compiled_gate_and_update_gives_numpys_bits_and_falls_back_to_numpy_on_non_finite_numbers():
+    """Tracker._gate_and_update runs _gate_update (numba's np.dot and np.linalg.solve: the same BLAS and LAPACK
+    calls as numpy's); against _gate_and_update_numpy (numpy's functions) on 3000 reports: COG/SOG covariances (a
+    stopped vessel's rank-one one too), signed zeros, zero covariance entries, dt = 0 and < 0, the gate on and off;
+    an infinite covariance or a NaN state takes numpy's path (its NaNs, its errors)."""
+    import warnings
+    rng = np.random.default_rng(14)
+    tracker = Tracker(TrackingSettings())
+    numpy_path, taken = tracker._gate_and_update_numpy, []
+    tracker._gate_and_update_numpy = lambda *args: taken.append(args) or numpy_path(*args)
+    updated = gated = 0
+    non_finite = set()
+    for i in range(3000):
+        x = rng.normal(0.0, [50.0, 50.0, 1.0, 1.0]) * (i % 5 != 0)
+        if i % 7 == 0:
+            x[rng.random(4) < 0.5] = -0.0
+        a = rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-2.0, 1.0)
+        p = a @ a.T + 1e-3 * np.eye(4)
+        if i % 3 == 0:
+            p[0, 1] = p[1, 0] = p[0, 3] = p[3, 0] = 0.0
+        if i % 499 == 0:
+            p[2, 2] = math.inf
+            non_finite.add(i)
+        if i % 491 == 0:
+            x[1] = math.nan
+            non_finite.add(i)
+        dt = float(rng.choice([0.0, 0.1, 2.0, -1.5, 10.0])) * float(rng.uniform(0.5, 1.5))
+        vel = None if i % 4 == 0 else cog_sog_velocity(rng.uniform(-3.0, 3.0), abs(rng.normal()) * (i % 6 != 1),
+                                                        0.05, 0.1)
+        rep = Report("mmsi:1", 10.0 + dt, x[:2] + dt * x[2:] + rng.normal(0.0, 3.0, 2) * (i % 9 != 2),
+                     None if vel is None else vel[0], 5.0, 2.0, pos_sigma_m=float(rng.uniform(0.5, 5.0)),
+                     vel_cov_ned_mps2=None if vel is None else vel[1])
+        gate = i % 11 != 0
+        z, h, cov = tracker._measurement(rep)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)    # numpy's own, on the non-finite cases
+            want = numpy_path(x, p, rep.t_s - 10.0, z, h, cov, gate)
+            got = tracker._gate_and_update(10.0, x, p, rep, gate=gate)
+        if want is None:
+            assert got is None
+            gated += 1
+            continue
+        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes(), i
+        updated += 1
+    assert updated > 1500 and gated > 300
+    assert len(taken) == len(non_finite) == 13      # numpy's path exactly where a number was not finite
