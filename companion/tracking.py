@@ -271,6 +271,36 @@ def _gate_update(x, p, dt, q, z, cov, h, gate, threshold):  # pragma: no cover (
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def _compiled_update_agrees() -> bool:
+    """Once per process: _gate_update gives predict_state + kalman_update's bits on a few fixed tracks and reports of
+    both sizes. numba reaches BLAS and LAPACK through scipy's OpenBLAS, numpy through its own build: the same
+    kernels on the machines measured (test_tracking compares 3000 reports); where a build differs, the tracker
+    keeps numpy's path, and its numbers stay numpy's."""
+    rng = np.random.default_rng(20261217)
+    for i in range(24):
+        x = rng.normal(0.0, [30.0, 30.0, 1.0, 1.0])
+        x[rng.random(4) < 0.25] = -0.0
+        a = rng.normal(size=(4, 4))
+        p = a @ a.T + 0.01 * _EYE4
+        dt = float(rng.uniform(-1.0, 8.0))
+        q = process_noise(dt, 0.01)
+        m = 2 if i % 3 == 0 else 4
+        h = _H_POS if m == 2 else _EYE4
+        z = np.dot(h, x) + rng.normal(0.0, 2.0, m)
+        b = rng.normal(size=(m, m))
+        cov = b @ b.T + _EYE4[:m, :m]
+        xp, pp = predict_state(x, p, dt, 0.01)
+        want = kalman_update(xp, pp, z, cov, h)
+        out = _gate_update(x, p, dt, q, z, cov, h, False, 0.0)
+        y = z - np.dot(h, xp)
+        d2 = float(y @ np.linalg.solve(np.dot(np.dot(h, pp), h.T) + cov, y))
+        if (out[1:5].tobytes() != want[0].tobytes() or out[5:21].tobytes() != want[1].ravel().tobytes()
+                or _gate_update(x, p, dt, q, z, cov, h, True, math.inf)[0] != d2):
+            return False
+    return True
+
+
 def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
                        accel_psd_m2ps3: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Position (2,), velocity (2,) and sigma_pos = sqrt(largest eigenvalue of the 2x2 position
@@ -439,12 +469,14 @@ class Tracker:
         z, h, cov = self._measurement(r)
         dt, q = r.t_s - t_s, self.settings.accel_psd_m2ps3
         threshold = gate_threshold(self.settings.gate_probability, len(z)) if gate else 0.0
-        try:    # compiled (~30 numpy calls of ~1 us each otherwise); the numpy path below where it does not answer
-            asc = np.ascontiguousarray      # (one compiled signature: the arrays as compile_kernels gives them)
-            out = _gate_update(asc(x, float), asc(p, float), float(dt), process_noise(dt, q), asc(z, float), cov, h,
-                               bool(gate), float(threshold))
-        except np.linalg.LinAlgError:       # numba's solve refuses non-finite matrices (numpy's may not)
-            out = None
+        out = None
+        if _compiled_update_agrees():
+            try:    # compiled (~30 numpy calls of ~1 us each otherwise); the numpy path below where it does not answer
+                asc = np.ascontiguousarray      # (one compiled signature: the arrays as compile_kernels gives them)
+                out = _gate_update(asc(x, float), asc(p, float), float(dt), process_noise(dt, q), asc(z, float),
+                                   cov, h, bool(gate), float(threshold))
+            except np.linalg.LinAlgError:       # numba's solve refuses non-finite matrices (numpy's may not)
+                out = None
         if out is not None and out[21] == 1.0:
             if gate and out[0] > threshold:
                 return None

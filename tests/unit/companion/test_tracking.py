@@ -544,6 +544,10 @@ def test_that_the_compiled_gate_and_update_gives_numpys_bits_and_falls_back_to_n
     stopped vessel's rank-one one too), signed zeros, zero covariance entries, dt = 0 and < 0, the gate on and off;
     an infinite covariance or a NaN state takes numpy's path (its NaNs, its errors)."""
     import warnings
+
+    from companion.tracking import _compiled_update_agrees
+    if not _compiled_update_agrees():
+        pytest.skip("numba's BLAS/LAPACK build gives other bits than numpy's here: the tracker keeps numpy's path")
     rng = np.random.default_rng(14)
     tracker = Tracker(TrackingSettings())
     numpy_path, taken = tracker._gate_and_update_numpy, []
@@ -584,3 +588,32 @@ def test_that_the_compiled_gate_and_update_gives_numpys_bits_and_falls_back_to_n
         updated += 1
     assert updated > 1500 and gated > 300
     assert len(taken) == len(non_finite) == 13      # numpy's path exactly where a number was not finite
+
+
+def test_that_the_tracker_keeps_numpys_path_where_the_compiled_update_gives_other_bits(monkeypatch):
+    import companion.tracking as tracking
+    kernel, agreed = tracking._gate_update, tracking._compiled_update_agrees()
+
+    def off_by_an_ulp(*args):
+        out = kernel(*args).copy()
+        out[5] = np.nextafter(out[5], math.inf)
+        return out
+
+    monkeypatch.setattr(tracking, "_gate_update", off_by_an_ulp)
+    tracking._compiled_update_agrees.cache_clear()
+    try:
+        assert tracking._compiled_update_agrees() is False
+        tracker = Tracker(TrackingSettings())
+        tracker.update(Report("a", 0.0, np.array([10.0, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
+        tracker.update(Report("a", 2.0, np.array([10.7, 0.1]), np.array([0.3, 0.0]), 5.0, 2.0))
+        z, h, cov = tracker._measurement(Report("a", 2.0, np.array([10.7, 0.1]), np.array([0.3, 0.0]), 5.0, 2.0))
+        first = Tracker(TrackingSettings())
+        first.update(Report("a", 0.0, np.array([10.0, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
+        _t, x0, p0 = first.state("a")
+        want = first._gate_and_update_numpy(x0, p0, 2.0, z, h, cov, True)
+        _t, x, p = tracker.state("a")
+        assert x.tobytes() == want[0].tobytes() and p.tobytes() == want[1].tobytes()
+    finally:
+        monkeypatch.undo()
+        tracking._compiled_update_agrees.cache_clear()
+    assert tracking._compiled_update_agrees() is agreed
