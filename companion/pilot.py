@@ -439,7 +439,9 @@ GROWTH_LEAD_CAP_M = 0.7    # most the cone QP adds to a track's disc for its gro
 
 
 def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
-    """The obstacles (and their stacked arrays) with each disc as it will be h_s later, R + h_s dR/dt.
+    """Each obstacle's disc as it will be h_s later, R + h_s dR/dt: (grow, stacked arrays with the grown radii),
+    grow(ob, i) the obstacle i with its grown disc (avoid_cones builds one only where it reads it: at 200
+    contacts ~70 % are provably redundant there), or (None, stacked) where nothing grows.
 
     A track's disc grows with its uncertainty until the next report (0.1-0.3 m/s under AIS noise).
     Eq. 9's row reads Delta + h dDelta/dt >= m with dDelta/dt = n . (V - v_j) - dR_j/dt, so its
@@ -452,16 +454,21 @@ def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
     (growth 0) are passed through untouched.
     """
     if not any(ob.disc_growth_mps > 0.0 for ob in obstacles):
-        return obstacles, stacked
-    # Each grown Obstacle built by its (fast_init) constructor, not dataclasses.replace (~2 us a contact, 40 % of a
-    # 200-contact step), and the stacked arrays from the caller's: the same positions and velocities, new radii.
+        return None, stacked
+    # each grown Obstacle built by its (fast_init) constructor, not dataclasses.replace (~2 us a contact), and the
+    # stacked arrays from the caller's: the same positions and velocities, new radii
     cap = GROWTH_LEAD_CAP_M
-    grown = [Obstacle(ob.ident, ob.pos_ned_m, ob.vel_ned_mps, ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap),
-                      ob.hull_radius_m, ob.pos_sigma_m, ob.disc_growth_mps)
-             if ob.disc_growth_mps > 0.0 else ob for ob in obstacles]
-    if stacked is None:
-        return grown, None
-    return grown, (stacked[0], stacked[1], np.array([ob.disc_radius_m for ob in grown], dtype=float))
+    radii = [ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap) if ob.disc_growth_mps > 0.0 else ob.disc_radius_m
+             for ob in obstacles]
+
+    def grow(ob: Obstacle, i: int) -> Obstacle:
+        if not ob.disc_growth_mps > 0.0:
+            return ob
+        return Obstacle(ob.ident, ob.pos_ned_m, ob.vel_ned_mps, radii[i], ob.hull_radius_m, ob.pos_sigma_m,
+                        ob.disc_growth_mps)
+
+    P, V, _R = stack_obstacles(obstacles) if stacked is None else stacked
+    return grow, (P, V, np.array(radii, dtype=float))
 
 
 def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, heading_rad: float):
@@ -484,11 +491,11 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         else:
             asked[ob.ident] = memory.sides.get(ob.ident)
         rules[ob.ident] = rule
-    obstacles, stacked = _grown_discs(plan.obstacles, plan.stacked, g.h_s)
-    cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, obstacles, sides=asked,
+    grow, stacked = _grown_discs(plan.obstacles, plan.stacked, g.h_s)
+    cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
                        margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
-                       stacked=stacked)
+                       stacked=stacked, grow=grow)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"

@@ -20,7 +20,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numba
 import numpy as np
@@ -480,11 +480,23 @@ def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides,
     return ConeAvoidance(AvoidanceResult(x, "optimal", False, int(active), us), sides_kept, departed, ())
 
 
+class _Grown:
+    """Every obstacle as avoid_cones' ``grow`` gives it, built when the max-CPA fallback asks (zones and other
+    obstacles that do not grow are passed through by ``grow`` itself, the same objects)."""
+
+    def __init__(self, obstacles: Sequence[Obstacle], grow: Callable[[Obstacle, int], Obstacle]):
+        self.obstacles, self.grow = obstacles, grow
+
+    def all(self) -> list[Obstacle]:
+        return [self.grow(ob, i) for i, ob in enumerate(self.obstacles)]
+
+
 def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                 obstacles: Sequence[Obstacle], *, sides: dict[str, Side | None], radial: frozenset[str] = frozenset(),
                 departure_cost: dict[str, float] | None = None, horizon_s: float, h_s: float, margin_m: float,
                 max_speed_mps: float,
-                backend: Backend = "daqp", stacked=None) -> ConeAvoidance:
+                backend: Backend = "daqp", stacked=None,
+                grow: Callable[[Obstacle, int], Obstacle] | None = None) -> ConeAvoidance:
     """min ||V - U'||^2 subject to one cone half-plane per contact and the speed octagon.
 
     ``sides``: the side asked for per contact (None or missing: the nearer edge); ``radial``:
@@ -492,19 +504,29 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     ``departure_cost`` ((m/s)^2 per contact, default DEFAULT_DEPARTURE_COST): what taking the other
     edge of a biting contact adds to ||V - U'||^2. If no choice of edges leaves a velocity, the velocity of the largest worst-case separation (max_cpa_velocity) answers,
     ``fallback`` set, and ``unavoidable`` names the contacts it cannot keep clear of.
+    ``grow`` (obstacle, its index) -> the obstacle as the QP is to see it (the pilot's grown discs, whose radii
+    ``stacked`` then holds): the same answer as for the list of grown obstacles, each built only where it is
+    read (not for the redundant contacts below, unless the max-CPA fallback takes every contact).
     """
     U = np.asarray(desired_vel_ned_mps, float)
     departure_cost = departure_cost or {}
+    if grow is not None and stacked is None:
+        raise ValueError("grow needs the stacked arrays of the grown obstacles")
     everyone = obstacles
+    kept = None      # indices of the contacts left in (None: all)
     if len(obstacles) >= VECTOR_MIN_CONTACTS:
         far = redundant_cutoffs(U, own_pos_ned_m, own_disc_radius_m, obstacles, radial=radial, horizon_s=horizon_s,
                                 margin_m=margin_m, max_speed_mps=max_speed_mps, stacked=stacked)
         if far.any():
-            obstacles = [ob for ob, f in zip(obstacles, far) if not f]
+            kept = np.flatnonzero(~far).tolist()
+            obstacles = [obstacles[i] for i in kept]
+    if grow is not None:
+        obstacles = [grow(ob, i) for ob, i in zip(obstacles, range(len(obstacles)) if kept is None else kept)]
+        everyone = obstacles if kept is None else _Grown(everyone, grow)
     if backend == "planar" and COMPILED_CONES:
         fast = _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
                                      horizon_s, h_s, margin_m, max_speed_mps,
-                                     stacked if obstacles is everyone else None)
+                                     stacked if kept is None else None)
         if fast is not None:
             return fast
     rows: list[ConeRow] = []
@@ -608,6 +630,8 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     if res.ok:
         return ConeAvoidance(AvoidanceResult(res.x, res.status, False, active, spent), sides_kept, departed, ())
     threats = [ob for ob, r in zip(obstacles, rows) if r.threat or ob.ident in radial]
+    if isinstance(everyone, _Grown):
+        everyone = everyone.all()
     considered = threats or list(everyone)
     # the shore counts whether its cone bites or not: the escape must not run aground
     considered = considered + [ob for ob in everyone if is_zone_ident(ob.ident) and ob not in considered]

@@ -183,3 +183,49 @@ def test_that_no_safe_velocity_is_reported_with_the_largest_cpa():
                for a in np.radians(np.arange(0, 360, 5)))
     assert separation_over_time(V, c, 7.0, 25.0) >= best - 0.05
     assert abs(V[1]) > 0.4
+
+
+def test_that_growing_discs_on_demand_gives_the_answer_of_the_grown_obstacles_list():
+    """avoid_cones(obstacles, grow=...) with the grown radii stacked == avoid_cones on the list of grown obstacles,
+    field for field (the solve time aside), from 2 to 60 contacts (the redundant screen from 12 on), with zones
+    (not grown), some contacts not grown, the rules' sides and radial rows, crowded scenes down to the max-CPA
+    fallback; and grow is called for fewer obstacles than there are where the screen leaves contacts out."""
+    from companion.pilot import stack_obstacles
+    rng = np.random.default_rng(10)
+    fallbacks = saved = 0
+    for trial in range(300):
+        k = int(rng.integers(2, 60))
+        spread = 40.0 if trial % 4 else 12.0
+        obs = []
+        for i in range(k):
+            ident = f"zone:{i}" if i % 9 == 4 else f"mmsi:{i}"
+            vel = np.zeros(2) if ident.startswith("zone:") else rng.normal(0.0, 0.4, 2)
+            growth = 0.0 if ident.startswith("zone:") or i % 5 == 0 else float(rng.uniform(0.0, 0.5))
+            obs.append(Obstacle(ident, rng.uniform(-spread, spread, 2), vel, float(rng.uniform(2.0, 6.0)), 1.0,
+                                0.5, growth))
+        h_s = 6.0
+        radii = [ob.disc_radius_m + min(h_s * ob.disc_growth_mps, 0.7) if ob.disc_growth_mps > 0.0
+                 else ob.disc_radius_m for ob in obs]
+        grown = [Obstacle(ob.ident, ob.pos_ned_m, ob.vel_ned_mps, r, ob.hull_radius_m, ob.pos_sigma_m,
+                          ob.disc_growth_mps) if ob.disc_growth_mps > 0.0 else ob for ob, r in zip(obs, radii)]
+        P, V, _ = stack_obstacles(obs)
+        stacked = (P, V, np.array(radii))
+        calls = []
+
+        def grow(ob, i):
+            calls.append(i)
+            return grown[i]
+
+        U = rng.normal(0.0, 0.4, 2)
+        kw = dict(sides={f"mmsi:{i}": rng.choice(["port", "starboard"]) for i in range(0, k, 3)},
+                  radial=frozenset(f"mmsi:{i}" for i in range(1, k, 7)), horizon_s=25.0, h_s=h_s, margin_m=0.5,
+                  max_speed_mps=0.5, backend="planar")
+        want = avoid_cones(U, np.zeros(2), 3.5, grown, stacked=stacked, **kw)
+        got = avoid_cones(U, np.zeros(2), 3.5, obs, stacked=stacked, grow=grow, **kw)
+        for f in ("status", "fallback", "active_constraints", "violation_m", "shore_first"):
+            assert getattr(got.result, f) == getattr(want.result, f), (trial, f)
+        assert got.result.vel_ned_mps.tobytes() == want.result.vel_ned_mps.tobytes()
+        assert (got.sides, got.departed, got.unavoidable) == (want.sides, want.departed, want.unavoidable)
+        fallbacks += want.result.fallback
+        saved += len(set(calls)) < k
+    assert fallbacks > 5 and saved > 50
