@@ -313,6 +313,17 @@ def summarize_sitl(scenario: Scenario, settings: CompanionSettings, rows: Sequen
     return summary
 
 
+def delays_from_release(colav: Mapping, released_t_s: float | None) -> dict:
+    """``colav`` with each route's ``delay_s`` counted from the ships' release (sim_bridge
+    ``--hold-until-commanded``): while held nothing moves, so the hold is the companions' start-up,
+    not a detour (a start-up of 245 s of simulated time under load read as a 313 s delay)."""
+    if not released_t_s:
+        return dict(colav)
+    routes = {name: {**r, "delay_s": None if r.get("delay_s") is None else r["delay_s"] - released_t_s}
+              for name, r in colav.get("routes", {}).items()}
+    return {**colav, "routes": routes}
+
+
 def check_form(settings: CompanionSettings) -> None:
     """The companion process runs the decentralized form by nature (each vessel solves its own eq. 11
     from what it hears); refuse ``centralized`` rather than silently run something else."""
@@ -339,7 +350,8 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
     vessel and commands it (``--hold-until-commanded``), so the scenario's t = 0 is met under control
     whatever the companions' start-up takes; the simulated duration grows by HOLD_ALLOWANCE_WALL_S of
     wall time and summary ``sitl.released_t_s`` says when the ships moved (times in the summary,
-    arrivals and delays included, count from the simulator's start, hold included).
+    arrivals included, count from the simulator's start, hold included; the routes' delays count from
+    the release: :func:`delays_from_release`).
 
     ``record``: every process writes a rerun recording into ``out_dir`` under one recording id;
     ``viewer``: each also streams it to the rerun viewer at that address (companion.recorder.viewer_url).
@@ -439,6 +451,7 @@ def run_sitl(scenario_path: Path, out_dir: Path, *, speedup: float = 10.0, outpu
     summary["sitl"]["via_mavproxy"] = via_mavproxy
     if hold:
         summary["sitl"]["released_t_s"] = reader.released_t_s
+        summary["colav"] = delays_from_release(summary["colav"], reader.released_t_s)
     if via_mavproxy:
         summary["sitl"]["mavproxy"] = {name: {"cpu_s": router_cpu.get(name), "script": str(script)}
                                        for name in routers}
