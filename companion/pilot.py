@@ -352,11 +352,8 @@ def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latc
     counted so last step (latched) stays so down to ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the
     look-ahead ask the same question (the band's answer is kept in VelocityPlan.faster)."""
     top, hypot = g.max_speed_mps, math.hypot
-    # the speed test first (most contacts are slower: the ident's tests are skipped); top - 0.0 is top
-    if not latched:
-        return tuple(hypot(vn, ve) > top and not is_zone_ident(ob.ident)
-                     for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
     low = top - ESCAPE_FAST_HYSTERESIS_MPS
+    # the speed test first: most contacts are slower, and the zone test is skipped for them
     return tuple(hypot(vn, ve) > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
                  for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
 
