@@ -55,7 +55,7 @@ def compile_kernels() -> float:
     avoid_cones(np.array([0.3, 0.0]), np.zeros(2), 1.0, [near], sides={}, horizon_s=25.0, h_s=6.0, margin_m=0.3,
                 max_speed_mps=0.5, backend="planar")   # the planar QP and the compiled cone QP
     solve_qp(np.eye(2), np.zeros(2), np.eye(2), -np.ones(2), np.ones(2), backend="planar")   # the pilot's own QPs
-    _predicted_discs(np.zeros((1, 4)), np.zeros((1, 16)), np.zeros(1), np.zeros(1))   # the node's tracks, each cycle
+    _predicted_discs(np.zeros((1, 4)), np.zeros((1, 16)), np.zeros(1), np.zeros(1), 0.01, 2.0)   # the node's tracks, each cycle
     tracker = Tracker(TrackingSettings())     # each report's compiled Kalman gate and update (_gate_update)
     vel, cov = cog_sog_velocity(0.5, 0.3, 0.05, 0.1)
     for t_s, v in ((0.0, vel), (1.0, vel), (2.0, None)):

@@ -322,13 +322,18 @@ def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
 
 
 @numba.njit(cache=True)
-def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
-    """Predicted position and sigma_pos of N tracks, and the predicted position covariance's entries:
-    (N, 6) [n, e, sigma, a = P_nn, d = P_ee, b = P_ne]. x (N, 4), p (N, 16) row-major P, dt (N,) s,
-    qn (N,) = q |dt|^3 / 3. The numpy column formula it replaced, operation for operation (the same
-    numbers to the bit, test_tracking checks it; numba contracts no multiply-add): ~50 numpy calls, ~30 us a cycle."""
+def _predicted_discs(x, p, dt, qn, accel_psd_m2ps3, k):  # pragma: no cover (compiled)
+    """Predicted position and sigma_pos of N tracks, the predicted position covariance's entries and the disc's
+    growth: (N, 7) [n, e, sigma, a = P_nn, d = P_ee, b = P_ne, d(k sigma)/dt m/s]. x (N, 4), p (N, 16) row-major
+    P, dt (N,) s, qn (N,) = q |dt|^3 / 3, q = accel_psd_m2ps3, k the disc's sigma factor. The numpy column
+    formulas it replaced, operation for operation (the same numbers to the bit, test_tracking checks them; numba
+    contracts no multiply-add): ~75 numpy calls on (N,) columns, ~50 us a cycle.
+
+    Growth until the next report: d lambda_max/dt = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root,
+    root = sqrt((a - d)^2 / 4 + b^2) (root 0: the derivative matrix's own largest eigenvalue);
+    sigma' = lambda' / 2 sigma, 0 where sigma is 0 and never negative."""
     n = x.shape[0]
-    out = np.empty((n, 6))
+    out = np.empty((n, 7))
     for i in range(n):
         t = dt[i]
         out[i, 0] = x[i, 0] + t * x[i, 2]
@@ -337,30 +342,29 @@ def _predicted_discs(x, p, dt, qn):  # pragma: no cover (compiled)
         d = p[i, 5] + t * (p[i, 7] + p[i, 13]) + t * t * p[i, 15] + qn[i]
         b = p[i, 1] + t * (p[i, 3] + p[i, 9]) + t * t * p[i, 11]
         h = a - d
-        lam = 0.5 * (a + d) + math.sqrt(0.25 * (h * h) + b * b)
-        out[i, 2] = math.sqrt(lam if lam >= 0.0 or math.isnan(lam) else 0.0)   # np.maximum(lam, 0.0): NaN stays
+        root = math.sqrt(0.25 * (h * h) + b * b)
+        lam = 0.5 * (a + d) + root
+        sigma = math.sqrt(lam if lam >= 0.0 or math.isnan(lam) else 0.0)   # np.maximum(lam, 0.0): NaN stays
+        out[i, 2] = sigma
         out[i, 3] = a
         out[i, 4] = d
         out[i, 5] = b
+        qd = accel_psd_m2ps3 * t * abs(t)
+        da = p[i, 2] + p[i, 8] + 2.0 * t * p[i, 10] + qd
+        dd = p[i, 7] + p[i, 13] + 2.0 * t * p[i, 15] + qd
+        db = p[i, 3] + p[i, 9] + 2.0 * t * p[i, 11]
+        hd = da - dd
+        if root < 1e-12:
+            dlam = 0.5 * (da + dd) + math.sqrt(0.25 * (hd * hd) + db * db)
+        else:
+            dlam = 0.5 * (da + dd) + (0.25 * h * hd + b * db) / root
+        g = 0.0
+        if sigma > 1e-12:
+            g = k * dlam / (2.0 * sigma)
+            if not (g > 0.0 or math.isnan(g)):   # np.maximum(g, 0.0): NaN stays, -0.0 becomes +0.0
+                g = 0.0
+        out[i, 6] = g
     return out
-
-
-def _disc_growth_mps(p: np.ndarray, dt: np.ndarray, predicted: np.ndarray, accel_psd_m2ps3: float,
-                     k: float) -> np.ndarray:
-    """d(k sigma_pos)/dt (N,) m/s of N tracks predicted dt (N,) s ahead, P (N, 16) row-major, ``predicted`` the
-    (N, 6) of :func:`_predicted_discs` (its sigma, a, d, b): the disc's growth until the next report. d lambda_max/dt = (a' + d') / 2 + ((a - d)(a' - d') / 4 + b b') / root, root =
-    sqrt((a - d)^2 / 4 + b^2) (root 0: the derivative matrix's own largest eigenvalue); sigma' = lambda' / 2 sigma."""
-    sigma, a, d, b = predicted[:, 2], predicted[:, 3], predicted[:, 4], predicted[:, 5]
-    root = np.sqrt(0.25 * (a - d) ** 2 + b * b)
-    qd = accel_psd_m2ps3 * dt * np.abs(dt)
-    da = p[:, 2] + p[:, 8] + 2.0 * dt * p[:, 10] + qd
-    dd = p[:, 7] + p[:, 13] + 2.0 * dt * p[:, 15] + qd
-    db = p[:, 3] + p[:, 9] + 2.0 * dt * p[:, 11]
-    tied = root < 1e-12
-    dlam = 0.5 * (da + dd) + np.where(tied, np.sqrt(0.25 * (da - dd) ** 2 + db * db),
-                                      (0.25 * (a - d) * (da - dd) + b * db) / np.where(tied, 1.0, root))
-    ok = sigma > 1e-12
-    return np.where(ok, np.maximum(k * dlam / (2.0 * np.where(ok, sigma, 1.0)), 0.0), 0.0)
 
 
 def threat_keys(rel_pos_m: np.ndarray, rel_vel_mps: np.ndarray, reach_m: np.ndarray,
@@ -624,10 +628,9 @@ class Tracker:
         dt = t_s - np.array([tr.t_s for tr in tracks])             # (N,)
         # numpy's array power (a SIMD pow: not libm's, not x*x*x, to the last bit), so it stays numpy's
         qn = self.settings.accel_psd_m2ps3 * np.abs(dt) ** 3 / 3.0
-        pos_sigma = _predicted_discs(x, p, dt, qn)                 # (N, 6): the ~50 numpy calls on (N,) columns
-        sigma = pos_sigma[:, 2].tolist()
         k = self.settings.disc_sigma_factor
-        growth = _disc_growth_mps(p, dt, pos_sigma, self.settings.accel_psd_m2ps3, k).tolist()
+        pos_sigma = _predicted_discs(x, p, dt, qn, float(self.settings.accel_psd_m2ps3), float(k))   # (N, 7)
+        sigma, growth = pos_sigma[:, 2].tolist(), pos_sigma[:, 6].tolist()
         # rows by iteration (views, as pos[i] and x[i, 2:] were; a third of the cost at 20 contacts)
         return [Obstacle(ident, pos_i, vel_i, tr.last.disc_radius_m + k * s_i, tr.last.hull_radius_m, s_i, g_i)
                 for ident, tr, pos_i, vel_i, s_i, g_i in zip(idents, tracks, pos_sigma[:, :2], x[:, 2:], sigma,

@@ -478,32 +478,62 @@ def _numpy_predicted_discs(x, p, dt, qn):
     a = p[:, 0] + dt * (p[:, 2] + p[:, 8]) + dt * dt * p[:, 10] + qn
     d = p[:, 5] + dt * (p[:, 7] + p[:, 13]) + dt * dt * p[:, 15] + qn
     b = p[:, 1] + dt * (p[:, 3] + p[:, 9]) + dt * dt * p[:, 11]
-    return pos, np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0))
+    return pos, np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b), 0.0)), a, d, b
 
 
-def test_that_the_compiled_track_prediction_is_the_numpy_column_formula_to_the_bit():
+def _numpy_disc_growth(p, dt, sigma, a, d, b, accel_psd_m2ps3, k):
+    """obstacles_at's disc growth before it joined the kernel (session 14's numpy columns): the bit-for-bit reference."""
+    root = np.sqrt(0.25 * (a - d) ** 2 + b * b)
+    qd = accel_psd_m2ps3 * dt * np.abs(dt)
+    da = p[:, 2] + p[:, 8] + 2.0 * dt * p[:, 10] + qd
+    dd = p[:, 7] + p[:, 13] + 2.0 * dt * p[:, 15] + qd
+    db = p[:, 3] + p[:, 9] + 2.0 * dt * p[:, 11]
+    tied = root < 1e-12
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dlam = 0.5 * (da + dd) + np.where(tied, np.sqrt(0.25 * (da - dd) ** 2 + db * db),
+                                          (0.25 * (a - d) * (da - dd) + b * db) / np.where(tied, 1.0, root))
+        ok = sigma > 1e-12
+        return np.where(ok, np.maximum(k * dlam / (2.0 * np.where(ok, sigma, 1.0)), 0.0), 0.0)
+
+
+def _assert_kernel_is_the_columns(x, p, dt, qn, q=0.005, k=2.0):
     from companion.tracking import _predicted_discs
+    out = _predicted_discs(x, p, dt, qn, q, k)
+    pos, sigma, a, d, b = _numpy_predicted_discs(x, p, dt, qn)
+    assert out[:, :2].tobytes() == pos.tobytes()
+    assert out[:, 2].tobytes() == sigma.tobytes()
+    assert out[:, 3:6].tobytes() == np.stack([a, d, b], axis=1).tobytes()
+    assert out[:, 6].tobytes() == _numpy_disc_growth(p, dt, sigma, a, d, b, q, k).tobytes()
+    return out
+
+
+def test_that_the_compiled_track_prediction_and_disc_growth_are_the_numpy_column_formulas_to_the_bit():
     rng = np.random.default_rng(14)
     for n in (1, 2, 3, 7, 20, 200):
         for scale in (1e-3, 1.0, 1e3):
             x = rng.normal(size=(n, 4)) * scale
             a = rng.normal(size=(n, 4, 4)) * scale
             p = (a @ a.transpose(0, 2, 1)).reshape(n, 16) + rng.normal(size=(n, 16)) * 1e-3 * scale  # not symmetric
+            p[rng.random((n, 16)) < 0.1] = -0.0        # signed zeros in the sums
             dt = rng.normal(size=n) * 20.0
             dt[: n // 3] = 0.0
+            dt[n // 3: n // 2] = -dt[n // 3: n // 2] ** 2 * 1e-3   # negative (extrapolated back) as well
             qn = 0.005 * np.abs(dt) ** 3 / 3.0
-            out = _predicted_discs(x, p, dt, qn)
-            pos, sigma = _numpy_predicted_discs(x, p, dt, qn)
-            assert out[:, :2].tobytes() == pos.tobytes()
-            assert out[:, 2].tobytes() == sigma.tobytes()
-    # a covariance whose largest eigenvalue rounds below zero, a zero, and a NaN: np.maximum's answers
-    x, dt = np.zeros((3, 4)), np.zeros(3)
-    p = np.zeros((3, 16))
+            _assert_kernel_is_the_columns(x, p, dt, qn, 0.005, 2.0)
+            _assert_kernel_is_the_columns(x, p, dt, qn, 0.0, 1.5)
+    # a covariance whose largest eigenvalue rounds below zero, a zero, a NaN; a circular one (root 0: the tied
+    # branch), one shrinking (growth clipped to 0, and -0.0 to +0.0), an infinite one: np.maximum's and np.where's answers
+    x, dt = np.zeros((7, 4)), np.array([0.0, 0.0, 0.0, 1.0, 2.0, -0.0, 3.0])
+    p = np.zeros((7, 16))
     p[0, [0, 5]] = -1e-300
     p[2, 0] = np.nan
-    out = _predicted_discs(x, p, dt, np.zeros(3))
-    assert out[:, 2].tobytes() == _numpy_predicted_discs(x, p, dt, np.zeros(3))[1].tobytes()
-    assert math.isnan(out[2, 2]) and out[0, 2] == 0.0
+    p[3, [0, 5, 10, 15]] = 4.0
+    p[4, [0, 5]], p[4, [2, 8, 7, 13]] = 9.0, -5.0
+    p[5, [0, 5]], p[5, [2, 8, 7, 13, 3, 9]], p[5, [10, 15, 11]] = (1.0, 4.0), -0.0, 1.0   # growth -0.0 before the clip
+    p[6, 0] = np.inf
+    out = _assert_kernel_is_the_columns(x, p, dt, np.zeros(7), 0.0, 2.0)
+    assert math.isnan(out[2, 2]) and out[0, 2] == 0.0 and out[3, 6] > 0.0
+    assert out[4, 6] == 0.0 and not np.signbit(out[5, 6])
 
 
 def test_that_the_gate_and_update_is_predict_then_kalman_update_to_the_bit_with_the_gate_on_its_own_products():
