@@ -332,10 +332,13 @@ class Node:
         self.tracker.set_own(eta[:2], body_to_ned(nu[:2], eta[2]), self.options.disc_radius_m,   # the cap's ranking,
                              self.options.hull_radius_m, t_s)                                  # inside-hull refusal
         obstacles = self.tracker.obstacles_at(t_s)
-        g = self.settings.guidance
+        last_s = self.tracker.last_reports_s()
+        g, expiry_s = self.settings.guidance, self.settings.tracking.expiry_s
         own_ne, band_m = (float(eta[0]), float(eta[1])), g.d_cr_m + g.hysteresis_m   # once, not per contact
-        in_band = {ob.ident for ob in obstacles       # a contact lost in here is held, not dropped
-                   if disc_separation_m(own_ne, self.options.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m) <= band_m}
+        # a contact lost in the band is held, not dropped: the band is asked of the contacts silent past expiry_s
+        # only, the one question expire's keep and ais.account ask of it (not 20 separations a cycle for none)
+        in_band = {ob.ident for ob in obstacles if t_s - last_s[ob.ident] > expiry_s
+                   and disc_separation_m(own_ne, self.options.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m) <= band_m}
         gone = set(self.tracker.expire(t_s, keep=in_band))
         for ident in sorted(gone):
             self.log(f"contact {ident} not heard for {self.settings.tracking.expiry_s:g} s: dropped")
@@ -345,7 +348,8 @@ class Node:
                             f"COLAV {what} not heard {self.settings.tracking.expiry_s:g} s: dropped")
         if gone:
             obstacles = [ob for ob in obstacles if ob.ident not in gone]
-        for severity, text in self.ais.account(t_s, self.tracker.last_reports_s(), in_band):
+            last_s = {i: v for i, v in last_s.items() if i not in gone}
+        for severity, text in self.ais.account(t_s, last_s, in_band):
             self.log(text)
             if self.link_ok:
                 self.output.say(severity, text)
