@@ -10,7 +10,9 @@ DIR_OR_GLOB is a folder (its *.toml), one file or a glob; a file's text travels 
 ``--random N --seed S`` adds N random encounters of ``--family`` (tools.campaign_random): run i is
 built on the worker from (S, i) alone, and its scenario file is written to OUT/scenarios/ so a
 failure can be re-run alone with tools.run_scenario. ``--noise`` runs every vessel on
-tools.perception (AIS noise, loss and latency). ``--variant LABEL[:KEY=VALUE,...]`` (repeatable)
+tools.perception (AIS noise, loss and latency); ``--ais-warmup S`` with it gives every receiver the
+last S seconds of reports before the start (tools.perception: a contact is then tracked at t = 0, as
+real traffic heard from afar is). ``--variant LABEL[:KEY=VALUE,...]`` (repeatable)
 runs every scenario once per variant of the companion settings, side by side in one table
 (``--variant default``: the settings as they are); ``--method NAME`` is ``--variant
 NAME:guidance.method=NAME``. ``--set KEY=VALUE`` overrides a key for every variant (e.g.
@@ -82,6 +84,7 @@ class RunSpec:
     scenario_toml: str | None = None  # a file's text; None: random, built from source
     noise_seed: int | None = None
     figures_dir: str | None = None
+    ais_warmup_s: float = 0.0        # with noise_seed: reports before the start (tools.perception)
 
 
 def build_scenario(spec: RunSpec):
@@ -110,7 +113,7 @@ def run_one(spec: RunSpec) -> dict:
         scenario, text = build_scenario(spec)
         settings = from_mapping(CompanionSettings, spec.settings, source=f"settings of {spec.method}")
         g = settings.guidance   # a contact lost inside the COLREGs band is held, as the node holds it
-        perception = None if spec.noise_seed is None else NoisyAis(campaign_noise(spec.noise_seed), settings.tracking,
+        perception = None if spec.noise_seed is None else NoisyAis(campaign_noise(spec.noise_seed, spec.ais_warmup_s), settings.tracking,
                                                                     hold_band_m=g.d_cr_m + g.hysteresis_m)
         res = rs.run(scenario, settings, perception=perception)
         summary = rs.write_outputs(res, Path(spec.figures_dir), figures=True, recording=False) \
@@ -238,7 +241,7 @@ def plan(args) -> list[RunSpec]:
         for m in methods:
             run_id = stem if m is None else f"{m}/{stem}"
             fig = str(args.out / "runs" / run_id) if args.figures else None
-            specs.append(RunSpec(run_id, m or "default", settings[m], source, text, noise, fig))
+            specs.append(RunSpec(run_id, m or "default", settings[m], source, text, noise, fig, args.ais_warmup))
     return specs
 
 
@@ -429,7 +432,8 @@ def _write_atomic(path: Path, text: str) -> None:
 def _spec_of(args) -> dict:
     return {"scenarios": args.scenarios, "random": args.random, "family": args.family, "seed": args.seed,
             "noise": args.noise, "method": args.method, "variant": args.variant, "set": args.set,
-            "config": None if args.config is None else str(args.config), "figures": args.figures}
+            "config": None if args.config is None else str(args.config), "figures": args.figures,
+            "ais_warmup": args.ais_warmup}
 
 
 # -- the command ------------------------------------------------------------------------------
@@ -444,6 +448,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--address", default=None, metavar="ADDR",
                     help="join a running Dask scheduler (tcp://HOST:PORT) instead of starting a local cluster")
     ap.add_argument("--noise", action="store_true", help="AIS perception: 2 m, 3 deg, 20%% loss, 1 s latency")
+    ap.add_argument("--ais-warmup", type=float, default=0.0, metavar="S",
+                    help="with --noise: S seconds of AIS reports heard before the start (default 0: none)")
     ap.add_argument("--random", type=int, default=0, metavar="N", help="add N random encounters")
     ap.add_argument("--family", choices=campaign_random.FAMILIES, default="meet", help="of --random (default meet)")
     ap.add_argument("--seed", type=int, default=0, help="seed of --random and of --noise")
@@ -470,7 +476,7 @@ def _resolve_resume(args) -> str | None:
         return None if not args.resume else f"{args.out}: no campaign to resume ({SPEC_FILE} missing)"
     if not args.resume:
         return None
-    stored = json.loads(path.read_text())
+    stored = {"ais_warmup": 0.0, **json.loads(path.read_text())}   # campaigns stored before --ais-warmup had none
     given = args.scenarios is not None or args.random > 0
     if given and _spec_of(args) != stored:
         return f"{path}: --resume with other arguments than the campaign's ({stored})"
@@ -489,6 +495,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         problem = "give DIR_OR_GLOB, --random N, or both (or --resume of an existing OUT)"
     if problem is None and (args.jobs < 1 or args.random < 0):
         problem = "--jobs must be >= 1 and --random >= 0"
+    if problem is None and (args.ais_warmup < 0.0 or (args.ais_warmup > 0.0 and not args.noise)):
+        problem = f"--ais-warmup must be >= 0 s and needs --noise (got {args.ais_warmup:g})"
     if problem is None and args.figures and args.address:
         problem = "--figures writes on the workers' disks: not with --address"
     if problem is None and args.scenarios is not None and not collect(args.scenarios):
@@ -549,7 +557,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"continue with: python -m tools.campaign --out {args.out} --resume", file=sys.stderr)
         return 130
     tot = campaign_totals(rows, encounters)
-    tot.update({"wall_time_s": wall, "noise": args.noise, "seed": args.seed, "jobs": args.jobs,
+    tot.update({"wall_time_s": wall, "noise": args.noise, "ais_warmup_s": args.ais_warmup, "seed": args.seed, "jobs": args.jobs,
                 "address": args.address, "runs_this_session": len(todo)})
     _write_atomic(args.out / "campaign.json", json.dumps(tot, indent=2) + "\n")
     if len(rows) <= 60:

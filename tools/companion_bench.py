@@ -89,7 +89,16 @@ class FakeAutopilot:
                 if m.get_type() != "BAD_DATA":
                     out.append(m)
         self.received.extend(out)
+        self.answer_fence_list(out)
         return out
+
+    def answer_fence_list(self, msgs) -> None:
+        """Answer a fence list request as ArduRover without a fence does (MISSION_COUNT 0): the companion
+        waits for that answer before it steers."""
+        for m in msgs:
+            if m.get_type() == "MISSION_REQUEST_LIST" and m.mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+                self.send(self.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), 0,
+                                                        mavlink.MAV_MISSION_TYPE_FENCE))
 
     # -- ArduRover-like messages ----------------------------------------------------------
     def heartbeat(self, mode: int = 15, armed: bool = True):

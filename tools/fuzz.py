@@ -321,6 +321,7 @@ class UdpAutopilot(FakeAutopilot):
             for m in self.parser.parse_buffer(data) or ():
                 if m.get_type() != "BAD_DATA":
                     out.append(m)
+        self.answer_fence_list(out)
         return out
 
 

@@ -10,6 +10,12 @@ and asked for its tracks at the control time. Deterministic for a given seed and
 
 Reports are taken on the runner's clock: a report due between two control steps is taken at
 the next one, so its noise is about the state at its own timestamp.
+
+``warmup_s`` > 0: the ships were heard before the run began, as real traffic is heard from
+kilometres off. At the first step each ship's reports of the last ``warmup_s`` (same intervals,
+noise, loss and latency) are taken along its start velocity held backwards, the only past a run
+without earlier truth has; with 0 the first report comes within one interval after the start, so a
+contact placed near starts untracked (what the oracle calls perception-limited is then mostly that).
 """
 
 from __future__ import annotations
@@ -41,21 +47,23 @@ class PerceptionSettings:
     loss_probability: float = 0.0
     latency_s: float = 0.0
     seed: int = 0
+    warmup_s: float = 0.0   # reports heard before the run's start (see NoisyAis); 0: the first at t = 0
 
     def __post_init__(self) -> None:
         lo, hi = self.interval_s
         if not 0.0 < lo <= hi:
             raise ValueError(f"interval_s must be 0 < lo <= hi, got {self.interval_s}")
-        if min(self.pos_sigma_m, self.cog_sigma_deg, self.sog_sigma_mps, self.latency_s) < 0.0:
-            raise ValueError("noise sigmas and latency_s must be >= 0")
+        if min(self.pos_sigma_m, self.cog_sigma_deg, self.sog_sigma_mps, self.latency_s, self.warmup_s) < 0.0:
+            raise ValueError("noise sigmas, latency_s and warmup_s must be >= 0")
         if not 0.0 <= self.loss_probability < 1.0:
             raise ValueError(f"loss_probability must be in [0, 1), got {self.loss_probability}")
 
 
-def campaign_noise(seed: int = 0) -> PerceptionSettings:
-    """The campaign's --noise: 2 m position, 3 deg course, 0.05 m/s speed, 20 % loss, 1 s latency, 2-10 s intervals."""
+def campaign_noise(seed: int = 0, warmup_s: float = 0.0) -> PerceptionSettings:
+    """The campaign's --noise: 2 m position, 3 deg course, 0.05 m/s speed, 20 % loss, 1 s latency, 2-10 s
+    intervals; ``warmup_s`` of reports before the start (--ais-warmup)."""
     return PerceptionSettings(pos_sigma_m=2.0, cog_sigma_deg=3.0, sog_sigma_mps=0.05, loss_probability=0.2,
-                              latency_s=1.0, seed=seed)
+                              latency_s=1.0, seed=seed, warmup_s=warmup_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,29 +116,39 @@ class NoisyAis:
         s = self.settings
         for ship in world.ships:
             if ship.name not in self._next_tx:   # first report at a random phase within one interval
-                self._next_tx[ship.name] = t + float(self._rng.uniform(0.0, self._interval()))
+                self._next_tx[ship.name] = t - s.warmup_s + float(self._rng.uniform(0.0, self._interval()))
+                while self._next_tx[ship.name] < t - TIME_TOL_S:
+                    at = self._next_tx[ship.name]
+                    self._send(world, ship, self._report(ship, at, back_s=t - at))
+                    self._next_tx[ship.name] += self._interval()
             if self._next_tx[ship.name] > t + TIME_TOL_S:
                 continue
             while self._next_tx[ship.name] <= t + TIME_TOL_S:
                 self._next_tx[ship.name] += self._interval()
-            report = self._report(ship, t)
-            for rx in world.ships:
-                if rx.name == ship.name or not rx.controlled:   # traffic has no receiver
-                    continue
-                self._counts["sent"] += 1
-                if s.loss_probability > 0.0 and self._rng.random() < s.loss_probability:
-                    self._counts["lost"] += 1
-                    continue
-                self._queue[rx.name].append((t + s.latency_s, report))
+            self._send(world, ship, self._report(ship, t))
+
+    def _send(self, world, ship, report: Report) -> None:
+        """Queue ``report`` of ``ship`` for every controlled vessel but itself, each losing it with the loss rate."""
+        s = self.settings
+        for rx in world.ships:
+            if rx.name == ship.name or not rx.controlled:   # traffic has no receiver
+                continue
+            self._counts["sent"] += 1
+            if s.loss_probability > 0.0 and self._rng.random() < s.loss_probability:
+                self._counts["lost"] += 1
+                continue
+            self._queue[rx.name].append((report.t_s + s.latency_s, report))
 
     def _noise(self, sigma: float, n: int) -> np.ndarray:
         """(n,) Gaussian draws of 1-sigma sigma; zeros, drawing nothing, when sigma is 0."""
         return self._rng.normal(0.0, sigma, n) if sigma > 0.0 else np.zeros(n)
 
-    def _report(self, ship, t_s: float) -> Report:
+    def _report(self, ship, t_s: float, back_s: float = 0.0) -> Report:
+        """The report of ``ship`` taken at t_s; ``back_s`` > 0 (a warm-up report before the start): where it
+        was that long before its state now, had it held its velocity (the run has no earlier truth)."""
         s = self.settings
-        pos = ship.eta[:2] + self._noise(s.pos_sigma_m, 2)
         vel = ship.vel_ned_mps
+        pos = ship.eta[:2] - back_s * vel + self._noise(s.pos_sigma_m, 2)
         cog = math.atan2(vel[1], vel[0]) + float(self._noise(math.radians(s.cog_sigma_deg), 1)[0])
         sog = max(0.0, math.hypot(vel[0], vel[1]) + float(self._noise(s.sog_sigma_mps, 1)[0]))
         cog_sigma = max(math.radians(s.cog_sigma_deg), MIN_COG_SIGMA_RAD)

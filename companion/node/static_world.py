@@ -35,6 +35,7 @@ class StaticWorld:
         self.fence_items: tuple[FenceItem, ...] | None = None
         self.download: FenceDownload | None = None
         self.next_poll_s = -float("inf")
+        self.first_read_over = False   # the start-up wait ends once, whatever its outcome
         self.route: RouteState | None = None
         self.home: Home | None = None
         self.counters = {"fence_downloads": 0, "fence_changes": 0, "fence_failures": 0, "route_replans": 0}
@@ -45,12 +46,14 @@ class StaticWorld:
 
     @property
     def reading_fence(self) -> bool:
-        """The autopilot has said it holds a fence (a count > 0) and the first download of it is under
-        way: the node does not steer until it is in (or the download fails). An autopilot that never
-        answers the fence list is not waited for."""
-        d = self.download
-        return (d is not None and self.fence_items is None and not d.failed and not d.done
-                and d.count is not None and d.count > 0)
+        """The first download of the autopilot's fence is under way: the node does not steer until the
+        fence is in, the autopilot says it has none (a count of 0), or the download fails. An autopilot
+        that never answers the list is waited for only as long as the protocol's retries last
+        (``FenceDownload``: 6 requests 1.5 s apart, 9 s), not for ever."""
+        if not self.use_fence or self.home is None or self.first_read_over:
+            return False
+        d = self.download     # None: home just came, the list request goes out at the next tick
+        return d is None or (not d.failed and not d.done and (d.count is None or d.count > 0))
 
     def set_home(self, home: Home) -> None:
         """The local origin is known: read the hazards in NED around it."""
@@ -78,6 +81,7 @@ class StaticWorld:
         if self.download.failed:
             self.counters["fence_failures"] += 1
             self.log("fence download got no answer: keeping the zones we have")
+            self.first_read_over = True
             self.download, self.next_poll_s = None, now_s + self.poll_s
             return None
         if ask is None:
@@ -88,6 +92,7 @@ class StaticWorld:
         if kind == "item":
             return mav.mission_request_int_encode(target_system, 1, seq, MISSION_TYPE_FENCE)
         self._finish()
+        self.first_read_over = True
         self.download, self.next_poll_s = None, now_s + self.poll_s
         return mav.mission_ack_encode(target_system, 1, 0, MISSION_TYPE_FENCE)
 

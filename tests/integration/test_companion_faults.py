@@ -166,8 +166,7 @@ def test_that_an_autopilot_reboot_restarts_the_time_base_and_commanding_resumes(
     try:
         ap.boot()
         ap.t_s = 500.0
-        ap.sail(2.0)
-        assert wait_for(lambda: (ap.poll() or True) and len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 10, 30.0)
+        assert ap.sail_until(lambda: len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 10, 30.0)   # the fence answer first
         before = len(ap.received)
         ap.t_s = 0.1                                                 # rebooted: time_boot_ms from 0
         ap.sail(2.5)
@@ -186,8 +185,7 @@ def test_that_a_lost_gps_fix_stops_commanding_and_is_reported_in_statustext_and_
     comp = start_companion(tmp_path, ap.port)
     try:
         ap.boot()
-        ap.sail(2.0, gps_fix_type=3)
-        assert wait_for(lambda: (ap.poll() or True) and len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 10, 30.0)
+        assert ap.sail_until(lambda: len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 10, 30.0, gps_fix_type=3)
         lost_ms = round(ap.t_s * 1000)
         ap.sail(2.5, gps_fix_type=1)                                  # heartbeats and fixes go on
         back_ms = round(ap.t_s * 1000)
@@ -209,8 +207,7 @@ def test_that_an_exception_in_the_pilot_step_is_counted_as_a_pilot_error_not_a_d
     comp = start_companion(tmp_path, ap.port, inject=INJECT_PILOT_ERRORS)   # pilot steps 10-29 raise
     try:
         ap.boot()
-        ap.sail(5.0)
-        assert wait_for(lambda: (ap.poll() or True) and len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 25, 30.0)
+        assert ap.sail_until(lambda: len(ap.of("SET_POSITION_TARGET_LOCAL_NED")) >= 25, 60.0)
     finally:
         st, text = finish(comp, ap, tmp_path)
     c = st["counters"]

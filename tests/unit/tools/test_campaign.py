@@ -201,7 +201,8 @@ def test_that_an_interrupted_campaign_resumes_to_the_rows_of_an_uninterrupted_on
 @pytest.mark.parametrize("argv", [["no/such/dir/*.toml"], [], ["config/scenarios/head_on.toml", "--jobs", "0"],
                                   ["config/scenarios/head_on.toml", "--set", "guidance.no_such_key=1"],
                                   ["config/scenarios/head_on.toml", "--set", "guidance.d_cr_m=-3"],
-                                  ["--resume"]])
+                                  ["--resume"], ["config/scenarios/head_on.toml", "--ais-warmup", "30"],
+                                  ["config/scenarios/head_on.toml", "--noise", "--ais-warmup", "-1"]])
 def test_that_bad_input_exits_2(tmp_path, argv):
     assert campaign.main([*argv, "--out", str(tmp_path), "--quiet"]) == 2
     assert not (tmp_path / "runs.csv").exists()
@@ -313,3 +314,23 @@ def test_that_escapable_overlaps_with_a_contact_not_tracked_in_time_are_counted_
     assert tot["overlaps_unescapable"] == 1 and tot["runs_with_disc_overlap"] == 3
     table = campaign.table({"methods": {"default": tot}})
     assert "contact untracked in time (perception): overlaps / collisions" in table
+
+
+def test_that_a_noise_campaign_with_a_warm_up_sees_its_contact_from_the_start_and_an_older_store_resumes(tmp_path):
+    scen = write_tiny(tmp_path / "sc", 1)
+    warm, cold = tmp_path / "warm", tmp_path / "cold"
+    assert campaign.main([str(scen), "--out", str(warm), "--jobs", "1", "--quiet", "--noise", "--ais-warmup", "30"]) == 0
+    assert campaign.main([str(scen), "--out", str(cold), "--jobs", "1", "--quiet", "--noise"]) == 0
+    assert json.loads((warm / "campaign.json").read_text())["ais_warmup_s"] == 30.0
+    spec = json.loads((cold / campaign.SPEC_FILE).read_text())
+    del spec["ais_warmup"]                                  # a store written before the option
+    (cold / campaign.SPEC_FILE).write_text(json.dumps(spec))
+    assert campaign.main(["--out", str(cold), "--resume", "--quiet"]) == 0
+    assert len(read_rows(cold / "runs.csv")) == 1
+    from companion.settings import load_settings
+    from tools import run_scenario as rs
+    from tools.perception import NoisyAis, campaign_noise
+    sc, settings = load_scenario(scen / "t0.toml"), load_settings()
+    first = {w: rs.run(sc, settings, perception=NoisyAis(campaign_noise(5, w), settings.tracking)).tracked["own"][0]
+             for w in (0.0, 30.0)}
+    assert first == {0.0: (), 30.0: ("drifter",)}           # at the first step: unknown without, tracked with

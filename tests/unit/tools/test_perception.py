@@ -123,3 +123,16 @@ def test_that_a_silent_contact_inside_the_band_is_held_as_the_node_holds_it(hold
     assert present[last_report_s + tracking.expiry_s + 1.0] is held
     assert present[last_report_s + tracking.lost_hold_max_s - 1.0] is held
     assert not present[last_report_s + tracking.lost_hold_max_s + 1.0]
+
+
+def test_that_a_warm_up_gives_reports_before_the_start_along_the_start_velocity_held_backwards():
+    s = PerceptionSettings(interval_s=(2.0, 2.0), warmup_s=30.0, seed=11)
+    per, seen = drive(s, 1.0)
+    early = [r for _, _, r in per.reports if r.t_s < 0.0]
+    assert len(early) == 15                                            # 30 s at one per 2 s, none lost
+    for r in early:                                                    # where tx was, had it held V
+        np.testing.assert_allclose(r.pos_ned_m, P0 + V * r.t_s, atol=1e-12)
+    assert seen[0] and np.allclose(seen[0][0].vel_ned_mps, V, atol=1e-6)   # tracked, with its velocity, at t = 0
+    cold, cold_seen = drive(PerceptionSettings(interval_s=(2.0, 2.0), seed=11), 1.0)
+    assert not cold_seen[0] and all(r.t_s >= 0.0 for _, _, r in cold.reports)   # without: unknown at the start
+

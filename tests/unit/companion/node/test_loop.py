@@ -24,16 +24,23 @@ AUTO, GUIDED, MANUAL = 10, 15, 0
 
 
 class MemoryLink:
-    """Stands in for companion.link.connection.Link: keeps what the node sends."""
+    """Stands in for companion.link.connection.Link: keeps what the node sends, and has the answer of an
+    autopilot without a fence ready for a fence list request (``answers``, fed back by ``sail``)."""
 
     def __init__(self):
         self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=196)
         self.sent = []
+        self.answers = []
         self.counters = LinkCounters()
         self.signing = None
+        self._autopilot = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 
     def send(self, msg):
-        self.sent.append(mavlink.MAVLink(None).decode(bytearray(msg.pack(self.mav))))
+        m = mavlink.MAVLink(None).decode(bytearray(msg.pack(self.mav)))
+        self.sent.append(m)
+        if m.get_type() == "MISSION_REQUEST_LIST" and m.mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+            count = self._autopilot.mission_count_encode(255, 196, 0, mavlink.MAV_MISSION_TYPE_FENCE)
+            self.answers.append(mavlink.MAVLink(None).decode(bytearray(count.pack(self._autopilot))))
 
     def of(self, msg_type):
         return [m for m in self.sent if m.get_type() == msg_type]
@@ -103,6 +110,10 @@ def boot(node, ap, mode, goal=(30.0, 0.0)):
     node.handle(ap.home())
     for m in ap.mission(*goal):
         node.handle(m)
+    node.tick()                         # the fence list request, answered "none" as an autopilot without one
+    for m in node.link.answers:
+        node.handle(m)
+    node.link.answers = []
 
 
 def sail(node, ap, clock, t0, t1, pos=(0.0, 0.0), vel=(0.0, 0.0), heading_deg=0.0, rate_hz=10.0,
@@ -118,6 +129,9 @@ def sail(node, ap, clock, t0, t1, pos=(0.0, 0.0), vel=(0.0, 0.0), heading_deg=0.
         t = t0 + k / rate_hz
         clock.t += 1.0 / rate_hz
         for m in extra(t):
+            node.handle(m)
+        answers, node.link.answers = node.link.answers, []
+        for m in answers:
             node.handle(m)
         node.handle(ap.attitude(t, heading_deg))
         node.handle(ap.fix(t, *pos, vel, heading_deg))
@@ -475,9 +489,7 @@ def test_that_a_silent_ship_in_the_band_is_held_the_takeover_kept_and_the_starva
     node, link, clock = make_node()
     ap = AutopilotMessages()
     boot(node, ap, AUTO, goal=(60.0, 0.0))
-    assert [m.param_id for m in link.of("PARAM_REQUEST_READ")] == []     # asked on the wall-clock tick
-    node.tick()
-    assert [m.param_id for m in link.of("PARAM_REQUEST_READ")] == ["AIS_TYPE"]
+    assert [m.param_id for m in link.of("PARAM_REQUEST_READ")] == ["AIS_TYPE"]   # asked on boot's wall-clock tick
     node.handle(_ais_type(ap, 1))
     sail(node, ap, clock, 1.0, 3.0, extra=lambda t: [ap.ais(235012345, 16.0, 0.0)])   # static, 16 m ahead
     assert set(_set_modes(link)) == {GUIDED}                   # taken over (asked again each second)

@@ -55,12 +55,14 @@ def test_that_hazards_are_read_once_the_origin_is_known(tmp_path):
     assert np.allclose(wp, [-30.0, 0.0]) and len(shore) == 0   # clear line, nothing within 5 m
 
 
-def test_that_the_node_waits_for_a_fence_the_autopilot_says_it_has_but_not_for_one_that_never_answers():
+def test_that_the_node_waits_for_the_first_fence_answer_and_a_fence_it_has_but_not_beyond_the_retries():
     mav = _Mav()
     w = StaticWorld(None, log=lambda t: None)
+    assert not w.reading_fence                       # no origin yet: nothing to read against
     w.set_home(HOME)
+    assert w.reading_fence                           # origin known, the list request not out yet: wait
     w.fence_request(0.0, mav, 1)
-    assert not w.reading_fence                       # no answer yet: an autopilot without fences is not waited for
+    assert w.reading_fence                           # asked, no answer yet: wait (steering first was the gap)
     items = fence_from_zones([BAY], HOME)
     w.on_count(len(items))
     assert w.reading_fence                           # it has one: wait for it
@@ -73,13 +75,17 @@ def test_that_the_node_waits_for_a_fence_the_autopilot_says_it_has_but_not_for_o
     assert len(w.zones) == 1 and not w.reading_fence
     # A re-read (every 30 s) keeps the zones it has: no waiting then.
     w.fence_request(31.0, mav, 1)
+    assert not w.reading_fence
     w.on_count(len(items))
     assert not w.reading_fence
-    # An empty fence: nothing to wait for.
+    # An empty fence: nothing to wait for, then or at the next poll.
     e = StaticWorld(None, log=lambda t: None)
     e.set_home(HOME)
     e.fence_request(0.0, mav, 1)
     e.on_count(0)
+    assert not e.reading_fence
+    e.fence_request(0.1, mav, 1)                     # the ack
+    e.fence_request(31.0, mav, 1)
     assert not e.reading_fence
     # A fence whose items never come: the download fails after its retries and the wait ends.
     f = StaticWorld(None, log=lambda t: None)
@@ -90,3 +96,9 @@ def test_that_the_node_waits_for_a_fence_the_autopilot_says_it_has_but_not_for_o
     for k in range(1, 20):
         f.fence_request(2.0 * k, mav, 1)
     assert not f.reading_fence and f.counters["fence_failures"] == 1
+    # An autopilot that never answers the list: waited for 6 requests 1.5 s apart (about 9 s), then not,
+    # and not again at the next poll.
+    n = StaticWorld(None, log=lambda t: None)
+    n.set_home(HOME)
+    waited = [t for t in np.arange(0.0, 40.0, 0.1) if (n.fence_request(t, mav, 1), n.reading_fence)[1]]
+    assert 8.9 <= max(waited) <= 9.1 and n.counters["fence_failures"] >= 1
