@@ -42,8 +42,11 @@ size (with or without velocity), which one fixed-size ``KalmanFilter`` object do
 :func:`predict_state`, :func:`kalman_update` and :func:`process_noise` are those three functions'
 own operations without their argument handling (the same numbers to the bit, checked against
 filterpy in test_tracking): filterpy's Q costs a Python loop over 16 entries per report. A tracker
-runs them compiled (:func:`_gate_update`: the same BLAS and LAPACK calls through numba, the same bits; ~12 us a
-report instead of ~30 us of numpy calls), and by numpy wherever a number is not finite.
+runs them compiled (:func:`_gate_update`: the same BLAS and LAPACK calls through numba, which gave numpy's bits on
+every case measured, ~12 us a report instead of ~30 us of numpy calls; test_tracking compares them). A report whose
+update comes out not finite (a NaN or an infinity in the track or the report: none of the decoders let one through)
+is refused and counted ``not_finite``, and the track stays as it was: it would otherwise carry NaNs into every
+control step until it expired.
 """
 
 from __future__ import annotations
@@ -147,7 +150,9 @@ class TrackerCounters:
     replay (they are also ``accepted``); ``too_old`` those older than the kept history; ``capped``
     reports of a new contact refused at a full table, ``evicted`` contacts they replaced there;
     ``cleared`` tracks dropped by :meth:`Tracker.clear` (an autopilot reboot); ``implausible_*``
-    reports no real vessel can make (module docstring), refused before anything else."""
+    reports no real vessel can make (module docstring), refused before anything else; ``not_finite`` reports
+    whose Kalman update had a number that is not finite (or a singular innovation covariance), refused (the track
+    unchanged)."""
 
     accepted: int = 0
     duplicates: int = 0
@@ -161,6 +166,11 @@ class TrackerCounters:
     cleared: int = 0
     implausible_inside_hull: int = 0
     implausible_jump: int = 0
+    not_finite: int = 0
+
+
+class _NotFinite(ArithmeticError):
+    """A Kalman update's answer (or its matrices) not finite: the report is refused, the track left as it was."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -241,8 +251,8 @@ def _gate_update(x, p, dt, q, z, cov, h, gate, threshold):  # pragma: no cover (
     products in their order: numba's np.dot and np.linalg.solve call the same BLAS and LAPACK routines as numpy's
     (gemm / gemv / dot, gesv; inv is gesv against the identity), which give the same bits (test_tracking checks
     them against the numpy functions). Returns [d2, x (4), P (16, row-major), finite] (22,); d2 > threshold: gated (x and P
-    not computed), d2 is 0.0 where ``gate`` is False; out[21] is 1.0 where every number it answers with is finite
-    (else 0.0: the caller takes numpy's path, whose errors and NaNs on non-finite numbers are not numba's)."""
+    not computed), d2 is 0.0 where ``gate`` is False; out[21] is 1.0 where every number it answers with is finite,
+    else 0.0 (numba's solve raises LinAlgError on non-finite arguments itself)."""
     f = np.eye(4)
     f[0, 2] = dt
     f[1, 3] = dt
@@ -269,36 +279,6 @@ def _gate_update(x, p, dt, q, z, cov, h, gate, threshold):  # pragma: no cover (
         finite = finite and math.isfinite(out[i])
     out[21] = 1.0 if finite else 0.0
     return out
-
-
-@functools.lru_cache(maxsize=1)
-def _compiled_update_agrees() -> bool:
-    """Once per process: _gate_update gives predict_state + kalman_update's bits on a few fixed tracks and reports of
-    both sizes. numba reaches BLAS and LAPACK through scipy's OpenBLAS, numpy through its own build: the same
-    kernels on the machines measured (test_tracking compares 3000 reports); where a build differs, the tracker
-    keeps numpy's path, and its numbers stay numpy's."""
-    rng = np.random.default_rng(20261217)
-    for i in range(24):
-        x = rng.normal(0.0, [30.0, 30.0, 1.0, 1.0])
-        x[rng.random(4) < 0.25] = -0.0
-        a = rng.normal(size=(4, 4))
-        p = a @ a.T + 0.01 * _EYE4
-        dt = float(rng.uniform(-1.0, 8.0))
-        q = process_noise(dt, 0.01)
-        m = 2 if i % 3 == 0 else 4
-        h = _H_POS if m == 2 else _EYE4
-        z = np.dot(h, x) + rng.normal(0.0, 2.0, m)
-        b = rng.normal(size=(m, m))
-        cov = b @ b.T + _EYE4[:m, :m]
-        xp, pp = predict_state(x, p, dt, 0.01)
-        want = kalman_update(xp, pp, z, cov, h)
-        out = _gate_update(x, p, dt, q, z, cov, h, False, 0.0)
-        y = z - np.dot(h, xp)
-        d2 = float(y @ np.linalg.solve(np.dot(np.dot(h, pp), h.T) + cov, y))
-        if (out[1:5].tobytes() != want[0].tobytes() or out[5:21].tobytes() != want[1].ravel().tobytes()
-                or _gate_update(x, p, dt, q, z, cov, h, True, math.inf)[0] != d2):
-            return False
-    return True
 
 
 def predicted_position(x: np.ndarray, p: np.ndarray, dt_s: float,
@@ -469,35 +449,22 @@ class Tracker:
 
     def _gate_and_update(self, t_s: float, x: np.ndarray, p: np.ndarray, r: Report, *, gate: bool = True
                          ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Predict (x, P) from t_s to r.t_s and apply r; None if gated."""
+        """Predict (x, P) from t_s to r.t_s and apply r (:func:`_gate_update`, compiled); None if gated.
+        Raises :class:`_NotFinite` where a number of the answer is not finite (:meth:`update` refuses the report)."""
         z, h, cov = self._measurement(r)
-        dt, q = r.t_s - t_s, self.settings.accel_psd_m2ps3
+        dt = r.t_s - t_s
         threshold = gate_threshold(self.settings.gate_probability, len(z)) if gate else 0.0
-        out = None
-        if _compiled_update_agrees():
-            try:    # compiled (~30 numpy calls of ~1 us each otherwise); the numpy path below where it does not answer
-                asc = np.ascontiguousarray      # (one compiled signature: the arrays as compile_kernels gives them)
-                out = _gate_update(asc(x, float), asc(p, float), float(dt), process_noise(dt, q), asc(z, float),
-                                   cov, h, bool(gate), float(threshold))
-            except np.linalg.LinAlgError:       # numba's solve refuses non-finite matrices (numpy's may not)
-                out = None
-        if out is not None and out[21] == 1.0:
-            if gate and out[0] > threshold:
-                return None
-            return out[1:5], out[5:21].reshape(4, 4)
-        return self._gate_and_update_numpy(x, p, dt, z, h, cov, gate)
-
-    def _gate_and_update_numpy(self, x: np.ndarray, p: np.ndarray, dt: float, z: np.ndarray, h: np.ndarray,
-                               cov: np.ndarray, gate: bool) -> tuple[np.ndarray, np.ndarray] | None:
-        """:meth:`_gate_and_update` by numpy's functions (where a number is not finite: their errors and NaNs)."""
-        x, p = predict_state(x, p, dt, self.settings.accel_psd_m2ps3)
-        y = z - np.dot(h, x)                          # kalman_update's innovation and its covariance, once
-        s_mat = np.dot(np.dot(h, p), h.T) + cov       # for the gate and the update (the same BLAS calls as @)
-        if gate:
-            d2 = float(y @ np.linalg.solve(s_mat, y))
-            if d2 > gate_threshold(self.settings.gate_probability, len(z)):
-                return None
-        return _gain_update(x, p, y, s_mat, cov, h)
+        asc = np.ascontiguousarray      # (one compiled signature: the arrays as compile_kernels gives them)
+        try:
+            out = _gate_update(asc(x, float), asc(p, float), float(dt), process_noise(dt, self.settings.accel_psd_m2ps3),
+                               asc(z, float), cov, h, bool(gate), float(threshold))
+        except np.linalg.LinAlgError:   # numba's solve refuses non-finite arguments (and a singular matrix)
+            raise _NotFinite from None
+        if out[21] != 1.0:
+            raise _NotFinite
+        if gate and out[0] > threshold:
+            return None
+        return out[1:5], out[5:21].reshape(4, 4)
 
     def _new_track(self, r: Report) -> _Track:
         x, p = self._initial(r)
@@ -524,11 +491,19 @@ class Tracker:
         return None
 
     def update(self, report: Report) -> bool:
-        """Apply one report; True if it now shapes the track (accepted, slotted in, or restarted it)."""
+        """Apply one report; True if it now shapes the track (accepted, slotted in, or restarted it). A report whose
+        update has a number that is not finite is refused, the track as it was (counted ``not_finite``)."""
         reason = self.implausible(report)
         if reason is not None:
             self._counts[f"implausible_{reason}"] += 1
             return False
+        try:
+            return self._apply(report)
+        except _NotFinite:
+            self._counts["not_finite"] += 1
+            return False
+
+    def _apply(self, report: Report) -> bool:
         tr = self._tracks.get(report.ident)
         if tr is None:
             if len(self._tracks) >= self.settings.max_tracks and not self._make_room(report):

@@ -568,21 +568,46 @@ def test_that_the_gate_and_update_is_predict_then_kalman_update_to_the_bit_with_
     assert 20 < gated < 300
 
 
-def test_that_the_compiled_gate_and_update_gives_numpys_bits_and_falls_back_to_numpy_on_non_finite_numbers():
-    """Tracker._gate_and_update runs _gate_update (numba's np.dot and np.linalg.solve: the same BLAS and LAPACK
-    calls as numpy's); against _gate_and_update_numpy (numpy's functions) on 3000 reports: COG/SOG covariances (a
-    stopped vessel's rank-one one too), signed zeros, zero covariance entries, dt = 0 and < 0, the gate on and off;
-    an infinite covariance or a NaN state takes numpy's path (its NaNs, its errors)."""
-    import warnings
+def _numpy_gate_and_update(tracker, x, p, dt, z, h, cov, gate):
+    """Tracker._gate_and_update by numpy's functions (predict_state, the gate on kalman_update's own innovation and
+    its covariance, _gain_update): the tracker's numpy path before its one compiled path, the reference."""
+    from companion.tracking import _gain_update, gate_threshold, predict_state
+    x, p = predict_state(x, p, dt, tracker.settings.accel_psd_m2ps3)
+    y = z - np.dot(h, x)
+    s_mat = np.dot(np.dot(h, p), h.T) + cov
+    if gate and float(y @ np.linalg.solve(s_mat, y)) > gate_threshold(tracker.settings.gate_probability, len(z)):
+        return None
+    return _gain_update(x, p, y, s_mat, cov, h)
 
-    from companion.tracking import _compiled_update_agrees
-    if not _compiled_update_agrees():
-        pytest.skip("numba's BLAS/LAPACK build gives other bits than numpy's here: the tracker keeps numpy's path")
+
+def _blas_builds_agree() -> bool:
+    """numba's np.dot (scipy's OpenBLAS) and numpy's own on a few products: the same bits here (session 14 measured 0
+    differences in 20 000 cases of each product); a machine whose builds round otherwise skips the bit comparison."""
+    import numba
+
+    @numba.njit
+    def dot(a, b):
+        return np.dot(a, b)
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        a, b, v = rng.normal(size=(4, 4)), rng.normal(size=(4, 4)), rng.normal(size=4)
+        if dot(a, b).tobytes() != np.dot(a, b).tobytes() or dot(a, v).tobytes() != np.dot(a, v).tobytes():
+            return False
+    return True
+
+
+def test_that_the_compiled_gate_and_update_gives_numpys_bits_and_refuses_what_is_not_finite():
+    """Tracker._gate_and_update runs _gate_update (numba's np.dot and np.linalg.solve: the same BLAS and LAPACK
+    calls as numpy's); against numpy's functions on 3000 reports: COG/SOG covariances (a stopped vessel's rank-one
+    one too), signed zeros, zero covariance entries, dt = 0 and < 0, the gate on and off, to the bit (where this
+    machine's two BLAS builds agree; else to 1e-9 relative); an infinite covariance or a NaN state raises
+    _NotFinite, exactly on those 13 cases."""
+    from companion.tracking import _NotFinite
+    bits = _blas_builds_agree()
     rng = np.random.default_rng(14)
     tracker = Tracker(TrackingSettings())
-    numpy_path, taken = tracker._gate_and_update_numpy, []
-    tracker._gate_and_update_numpy = lambda *args: taken.append(args) or numpy_path(*args)
-    updated = gated = 0
+    updated = gated = refused = 0
     non_finite = set()
     for i in range(3000):
         x = rng.normal(0.0, [50.0, 50.0, 1.0, 1.0]) * (i % 5 != 0)
@@ -605,45 +630,44 @@ def test_that_the_compiled_gate_and_update_gives_numpys_bits_and_falls_back_to_n
                      None if vel is None else vel[0], 5.0, 2.0, pos_sigma_m=float(rng.uniform(0.5, 5.0)),
                      vel_cov_ned_mps2=None if vel is None else vel[1])
         gate = i % 11 != 0
+        if i in non_finite:
+            with pytest.raises(_NotFinite):
+                tracker._gate_and_update(10.0, x, p, rep, gate=gate)
+            refused += 1
+            continue
         z, h, cov = tracker._measurement(rep)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)    # numpy's own, on the non-finite cases
-            want = numpy_path(x, p, rep.t_s - 10.0, z, h, cov, gate)
-            got = tracker._gate_and_update(10.0, x, p, rep, gate=gate)
+        want = _numpy_gate_and_update(tracker, x, p, rep.t_s - 10.0, z, h, cov, gate)
+        got = tracker._gate_and_update(10.0, x, p, rep, gate=gate)
         if want is None:
             assert got is None
             gated += 1
             continue
-        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes(), i
+        if bits:
+            assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes(), i
+        else:
+            np.testing.assert_allclose(got[0], want[0], rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(got[1], want[1], rtol=1e-9, atol=1e-9)
         updated += 1
-    assert updated > 1500 and gated > 300
-    assert len(taken) == len(non_finite) == 13      # numpy's path exactly where a number was not finite
+    assert updated > 1500 and gated > 300 and refused == len(non_finite) == 13
 
 
-def test_that_the_tracker_keeps_numpys_path_where_the_compiled_update_gives_other_bits(monkeypatch):
-    import companion.tracking as tracking
-    kernel, agreed = tracking._gate_update, tracking._compiled_update_agrees()
-
-    def off_by_an_ulp(*args):
-        out = kernel(*args).copy()
-        out[5] = np.nextafter(out[5], math.inf)
-        return out
-
-    monkeypatch.setattr(tracking, "_gate_update", off_by_an_ulp)
-    tracking._compiled_update_agrees.cache_clear()
-    try:
-        assert tracking._compiled_update_agrees() is False
-        tracker = Tracker(TrackingSettings())
-        tracker.update(Report("a", 0.0, np.array([10.0, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
-        tracker.update(Report("a", 2.0, np.array([10.7, 0.1]), np.array([0.3, 0.0]), 5.0, 2.0))
-        z, h, cov = tracker._measurement(Report("a", 2.0, np.array([10.7, 0.1]), np.array([0.3, 0.0]), 5.0, 2.0))
-        first = Tracker(TrackingSettings())
-        first.update(Report("a", 0.0, np.array([10.0, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
-        _t, x0, p0 = first.state("a")
-        want = first._gate_and_update_numpy(x0, p0, 2.0, z, h, cov, True)
-        _t, x, p = tracker.state("a")
-        assert x.tobytes() == want[0].tobytes() and p.tobytes() == want[1].tobytes()
-    finally:
-        monkeypatch.undo()
-        tracking._compiled_update_agrees.cache_clear()
-    assert tracking._compiled_update_agrees() is agreed
+def test_that_a_report_whose_kalman_update_is_not_finite_is_refused_and_the_track_kept():
+    """A NaN position (no decoder lets one through; a direct caller could), an infinite covariance in the track and a
+    NaN report slotted in out of order: each refused and counted not_finite, the track's state as it was."""
+    tracker = Tracker(TrackingSettings())
+    for k in range(3):
+        assert tracker.update(Report("a", 2.0 * k, np.array([10.0 + 0.6 * k, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
+    before = tracker.state("a")
+    assert not tracker.update(Report("a", 6.0, np.array([math.nan, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
+    assert not tracker.update(Report("a", 3.0, np.array([11.0, math.nan]), None, 5.0, 2.0))   # out of order
+    after = tracker.state("a")
+    assert after[0] == before[0] and after[1].tobytes() == before[1].tobytes() and after[2].tobytes() == before[2].tobytes()
+    assert tracker.counters.not_finite == 2 and tracker.counters.accepted == 3
+    from companion.tracking import _NotFinite
+    with pytest.raises(_NotFinite):    # ungated (a replay's): numba's solve sees no NaN, the answer has them
+        tracker._gate_and_update(before[0], before[1], before[2],
+                                 Report("a", 6.0, np.array([math.nan, 0.0]), None, 5.0, 2.0), gate=False)
+    tracker._tracks["a"].p[2, 2] = math.inf                  # numba's solve refuses the infinite matrix itself
+    assert not tracker.update(Report("a", 6.0, np.array([11.8, 0.0]), np.array([0.3, 0.0]), 5.0, 2.0))
+    assert tracker.counters.not_finite == 3 and tracker.state("a")[0] == before[0]
+    assert tracker.update(Report("b", 6.0, np.array([-20.0, 5.0]), None, 5.0, 2.0))    # the others go on
