@@ -46,6 +46,7 @@ from companion.qp import percentile_us
 
 HOME = geodesy.DEFAULT_HOME
 AIS_PERIOD_S = 2.0
+START_TIMEOUT_S = 300.0   # the companion's start-up (its kernels from numba's cache) on a loaded machine: minutes
 
 
 class FakeAutopilot:
@@ -155,7 +156,7 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
                             cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=(workdir / f"bench_{n_contacts}.log").open("wb"))
     latency_us: list[float] = []
     try:
-        ap.accept()
+        ap.accept(START_TIMEOUT_S)
         ap.send(ap.heartbeat())
         ap.send(ap.home())
         ring = contact_ring(n_contacts)
@@ -163,9 +164,12 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
         dt_wall = 0.1 / speedup
         t_s, k = 1.0, 0
         next_hb = time.monotonic()
-        start = time.monotonic()
-        while time.monotonic() - start < seconds:
+        give_up = next_hb + START_TIMEOUT_S
+        start = None     # the timed window opens at the companion's first command: its start-up is not in it
+        while start is None or time.monotonic() - start < seconds:
             now = time.monotonic()
+            if start is None and now > give_up:
+                raise TimeoutError(f"the companion sent no command in {START_TIMEOUT_S:g} s")
             if now >= next_hb:
                 next_hb = now + 1.0
                 ap.send(ap.heartbeat())
@@ -184,7 +188,11 @@ def bench_one(n_contacts: int, seconds: float, speedup: float, workdir: Path) ->
             while time.monotonic() < deadline:
                 for m in ap.poll():
                     if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.time_boot_ms in sent_at:
-                        latency_us.append((time.perf_counter() - sent_at.pop(m.time_boot_ms)) * 1e6)
+                        sent = sent_at.pop(m.time_boot_ms)
+                        if start is None:
+                            start = time.monotonic()
+                        else:
+                            latency_us.append((time.perf_counter() - sent) * 1e6)
                 time.sleep(0.0002)
             t_s += 0.1
             k += 1
