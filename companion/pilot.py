@@ -333,6 +333,7 @@ ESCAPE_TRIGGER_M = 1.0          # the look-ahead answers when the cone's answer 
 ESCAPE_RELEASE_M = 1.0          # ... and hands back once the cone's answer keeps this much more than the clearance
 ESCAPE_HOLD_COST = 0.05         # (m/s)^2 of credit for the escape held, and it stays acceptable down to
 ESCAPE_HOLD_CLEARANCE_M = 1.0   # this much less clearance: a commitment (slow escapes toggled course each 2 s)
+ESCAPE_TERMINAL_BANDS = 2.0     # a clear escape ends out of the faster contacts' path: stopped there, clear this long
 ESCAPE_MAX_CPA_HOLD_M = 0.3     # without a clear candidate, the escape held stays within this of the largest clearance
                                 # (1 m kept a course to the end 1 m worse than the best: fast-4-01775, fast-20-00121)
 ESCAPE_FAST_HYSTERESIS_MPS = 0.1  # a contact once faster than our top speed stays so down to this much below it:
@@ -393,7 +394,9 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
                                               plan.obstacles, env=env, horizon_s=horizon,
                                               clearance_m=ESCAPE_CLEARANCE_M, previous=memory.escape_vel,
                                               hold_cost=ESCAPE_HOLD_COST, hold_clearance_m=ESCAPE_HOLD_CLEARANCE_M,
-                                              hold_max_cpa_m=ESCAPE_MAX_CPA_HOLD_M)
+                                              hold_max_cpa_m=ESCAPE_MAX_CPA_HOLD_M,
+                                              terminal_s=ESCAPE_TERMINAL_BANDS * params.band_time_s,
+                                              terminal_obstacles=fast)
     rules = dict(rules)
     for ob in fast:
         rules[ob.ident] = f"{_ESCAPE_RULE} ({rules.get(ob.ident, _NO_ROLE_RULE)})"

@@ -378,10 +378,12 @@ def _escape_candidates(desired_vel_ned_mps: np.ndarray, max_speed_mps: float) ->
 
 
 def separations_within_m(own_pos_ned_m: np.ndarray, vels_ned_mps: np.ndarray, obstacles: Sequence[Obstacle],
-                         own_disc_radius_m: float, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+                         own_disc_radius_m: float, horizon_s: float,
+                         from_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_separation_within_m` for C own velocities (C, 2) and k obstacles at once: (C, k) m, and
     the mask (k,) of zone edges. Same operations as the scalar functions, in their order (numpy arrays
-    instead of a Python loop: the max-CPA fallback weighs 146 velocities against every contact)."""
+    instead of a Python loop: the max-CPA fallback weighs 146 velocities against every contact).
+    ``from_s``: the least over [from_s, horizon] only (a ship's; a zone edge's least is at the horizon)."""
     k = len(obstacles)
     V = np.asarray(vels_ned_mps, float)
     zone = np.array([is_zone_ident(ob.ident) for ob in obstacles], dtype=bool)
@@ -399,8 +401,8 @@ def separations_within_m(own_pos_ned_m: np.ndarray, vels_ned_mps: np.ndarray, ob
         vv = vx * vx + vy * vy
         moving = ~(vv < 1e-12)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(moving, np.minimum(horizon_s, np.maximum(0.0, -(rx * vx + ry * vy) / np.where(moving, vv, 1.0))),
-                         0.0)
+            t = np.where(moving, np.minimum(horizon_s, np.maximum(from_s, -(rx * vx + ry * vy) / np.where(moving, vv, 1.0))),
+                         from_s)
         out[:, ships] = np.hypot(rx + vx * t, ry + vy * t) - radii[ships]
     if zone.any():
         d = own[None, :] - P[zone]
@@ -417,17 +419,29 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
     Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
     does not, whatever the traffic; among those the least zone overlap wins, then the worst contact.
-    Ties (within 1 cm) go to the velocity nearest the desired one. Cost: one (146, k) array pass
-    (:func:`separations_within_m`), not 146 k Python calls (~45 ms at 30 contacts)."""
+    Ties (within 1 cm) go to the velocity nearest the desired one; when the largest separation is an overlap,
+    first to the velocity that is apart again over the horizon's second half (its least separation there, up
+    to 0). The tie is the rule when the least separation is now (the discs already overlap, or the tracked disc
+    came up around us):
+    every velocity that does not close further scores it, and the nearest U' among them may open the range
+    at a few cm/s while the contact's truth closes (fast-8-01415, 01505; Rule 2(b): the action that best aids
+    to avoid collision opens the range). Cost: two (146, k) array passes (:func:`separations_within_m`), not
+    146 k Python calls (~45 ms at 30 contacts)."""
     U = np.asarray(desired_vel_ned_mps, float)
     cands = _escape_candidates(U, max_speed_mps)
     seps, zone = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s)
-    sep_c = seps.min(axis=1, initial=math.inf).tolist()
+    later, _ = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s,
+                                    from_s=0.5 * horizon_s)
+    sep_min = seps.min(axis=1, initial=math.inf)
+    sep_c = sep_min.tolist()
+    # only when every velocity overlaps: elsewhere the nearest U' of the ties is the answer, as before
+    later_c = (np.minimum(later.min(axis=1, initial=math.inf), 0.0) if round(float(sep_min.max(initial=-math.inf)), 2) < 0.0
+               else np.zeros(len(cands))).tolist()
     shore_c = np.minimum(seps[:, zone], 0.0).min(axis=1, initial=0.0).tolist()
     dist_c = np.hypot(cands[:, 0] - U[0], cands[:, 1] - U[1]).tolist()
     best, best_key, best_sep = 0, None, -math.inf
-    for c, (sep, shore, dist) in enumerate(zip(sep_c, shore_c, dist_c)):
-        key = (round(shore, 2), round(sep, 2), -dist)
+    for c, (sep, lat, shore, dist) in enumerate(zip(sep_c, later_c, shore_c, dist_c)):
+        key = (round(shore, 2), round(sep, 2), round(lat, 2), -dist)
         if best_key is None or key > best_key:
             best, best_key, best_sep = c, key, sep
     return cands[best].copy(), best_sep

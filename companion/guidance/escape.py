@@ -14,7 +14,9 @@ constant-velocity prediction of every contact:
                   (a zone edge: the half-plane it stands for)
 
 The answer is the candidate velocity s_c (cos psi_c, sin psi_c) of least |V_c - U'|^2 among those
-whose clearance is at least ``clearance_m`` (the previous answer gets ``hold_cost`` of credit and
+whose clearance is at least ``clearance_m`` and, where any is, that end out of the faster contacts' path
+(``terminal_obstacles``: stopped where the track ends, clear of each for ``terminal_s`` more; Rule 17(b))
+(the previous answer gets ``hold_cost`` of credit and
 ``hold_clearance_m`` of slack: no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
 over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks), or the previous answer
 while its clearance is within ``hold_clearance_m`` of the largest (under AIS noise near-equal courses on either side
@@ -69,7 +71,14 @@ def track_clearance_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: fl
                 obstacles: Sequence[Obstacle]) -> np.ndarray:
     """Least disc separation (M,) of each own track (M, K, 2) over the times t_s (K,) and the obstacles
     (constant velocity from t = 0); a zone edge (companion.zones) counts as its half-plane."""
+    return track_clearances_m(tracks, t_s, own_disc_radius_m, obstacles)[0]
+
+
+def track_clearances_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle],
+                       from_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`track_clearance_m`, the same least over the times t_s[from_index:] only), each (M,)."""
     worst = np.full(tracks.shape[0], np.inf)
+    later = np.full(tracks.shape[0], np.inf)
     for ob in obstacles:
         radii = own_disc_radius_m + ob.disc_radius_m
         if is_zone_ident(ob.ident):
@@ -82,7 +91,8 @@ def track_clearance_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: fl
             rel = tracks - traj[None]
             sep = np.hypot(rel[..., 0], rel[..., 1]) - radii
         worst = np.minimum(worst, sep.min(axis=1))
-    return worst
+        later = np.minimum(later, sep[:, from_index:].min(axis=1))
+    return worst, later
 
 
 COURSE_STEP_DEG = 7.5
@@ -103,7 +113,8 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
                     own_vel_ned_mps: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle], *,
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
                     hold_cost: float = 0.01, hold_clearance_m: float = 0.0,
-                    hold_max_cpa_m: float | None = None) -> EscapeChoice:
+                    hold_max_cpa_m: float | None = None, terminal_s: float = 0.0,
+                    terminal_obstacles: Sequence[Obstacle] = ()) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
     acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step)."""
@@ -125,21 +136,43 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     t = np.arange(0.0, horizon_s + 1e-9, STEP_S)
     tracks = unicycle_tracks(np.asarray(own_pos_ned_m, float), heading_rad, speed, change, S, np.zeros(len(C)),
                              env, t)
-    clear = track_clearance_m(tracks, t, own_disc_radius_m, obstacles)
+    clear, later = track_clearances_m(tracks, t, own_disc_radius_m, obstacles, from_index=len(t) // 2)
+    # without a clear candidate: a tie in the least clearance (it is now: the tracked disc came up around us)
+    # goes to the candidate clear again over the horizon's second half (up to the clearance asked), not to the
+    # cheapest, which held a near-stop while the contact closed (fast-8-01415, Rule 2(b))
+    # (only when the largest clearance is an overlap: elsewhere the ties go to the cheapest, as before; fast-5-01346
+    # lost its arrival with the tie-break everywhere)
+    later = np.round(np.minimum(later, clearance_m), 2) if round(float(clear.max()), 2) < 0.0 else np.zeros(len(C))
     V = np.stack([S * np.cos(C), S * np.sin(C)], axis=-1)
     cost = np.sum((V - U) ** 2, axis=1)
     safe = clear >= clearance_m
+    out_of_path = None
+    if terminal_s > 0.0 and terminal_obstacles:
+        # out of its path at the end (Rule 17(b)): stopped where the manoeuvre ends, still clear of each faster
+        # contact over terminal_s more. Running ahead of a contact about as fast as us on its own track keeps
+        # the clearance over the horizon only, and was held for 200 s (fast-5-01425, fast-8-02171: no arrival)
+        tt = np.arange(0.0, terminal_s + 1e-9, STEP_S)
+        moved = [Obstacle(ob.ident, ob.pos_ned_m + ob.vel_ned_mps * horizon_s, ob.vel_ned_mps, ob.disc_radius_m,
+                          ob.hull_radius_m) for ob in terminal_obstacles if not is_zone_ident(ob.ident)]
+        out_of_path = track_clearance_m(np.repeat(tracks[:, -1:], len(tt), axis=1), tt, own_disc_radius_m,
+                                        moved) >= 0.0
+        if (safe & out_of_path).any():
+            safe &= out_of_path
+        else:
+            out_of_path = None
     if previous is not None:
         cost[-1] -= hold_cost
-        safe[-1] = clear[-1] >= clearance_m - hold_clearance_m
+        safe[-1] = clear[-1] >= clearance_m - hold_clearance_m and (out_of_path is None or out_of_path[-1])
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
-    elif previous is not None and clear[-1] >= clear.max() - (hold_clearance_m if hold_max_cpa_m is None
-                                                                 else hold_max_cpa_m):
+    elif previous is not None and clear[-1] >= clear.max() - (slack := hold_clearance_m if hold_max_cpa_m is None
+                                                                 else hold_max_cpa_m) \
+            and later[-1] >= later.max() - slack:
         i = len(C) - 1                     # the escape held, while within the slack of the largest clearance:
         # near-equal max-CPA courses on either side of a contact swapped with each AIS report (fast-4-00451)
-    else:                                  # largest clearance (1 cm ties), then the cheapest
+    else:                                  # largest clearance (1 cm ties), then clear again later, then the cheapest
         key = np.round(clear, 2)
         best = np.flatnonzero(key == key.max())
+        best = best[later[best] == later[best].max()]
         i = int(best[np.argmin(cost[best])])
     return EscapeChoice(V[i], float(clear[i]), bool(safe[i]))

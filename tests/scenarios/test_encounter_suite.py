@@ -205,13 +205,33 @@ GROWTH_REGRESSIONS = [
                                  # (+0.60 now)
     ("fast", 5, 3202, True),     # no arrival (1 of 2)
 ]
+# The seed-8 noise proof (snapshot 031ff54): with every velocity overlapping (the tracked disc came up around us),
+# the max-CPA ties went to the nearest U', which opened the range at a few cm/s (companion.guidance.escape,
+# avoidance.max_cpa_velocity: now to the velocity apart again over the horizon's second half). No arrival:
+MAX_CPA_TIE_REGRESSIONS = [
+    ("fast", 8, 969, True), ("fast", 8, 1267, True),     # 1 of 2 arrived each (both arrive now)
+]
+# No arrival: the look-ahead ran ahead on the track of a contact about as fast as us (clear over its horizon, so
+# held for 100-200 s); a clear escape now also ends out of the faster contacts' path (escape.escape_velocity
+# terminal_s, Rule 17(b)). The seed-5 ones of session 13 (224, 410, 1425 open since the early band; 4174, 5511
+# found later) and the seed-8 proof's:
+TERMINAL_REGRESSIONS = [
+    ("fast", 5, 224, True), ("fast", 5, 410, True), ("fast", 5, 1425, True), ("fast", 5, 4174, True),
+    ("fast", 5, 5511, True),
+    ("fast", 8, 542, True),      # 1 of 2 arrived
+    ("fast", 8, 1796, True),
+    ("fast", 8, 3285, True),     # 1 of 2 arrived (found later; arrives with the out-of-path check, not traced further)
+]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement,
-# and the seed-5 overlap the grown disc fixed.
+# the seed-5 overlap the grown disc fixed, and the seed-8 overlap of the max-CPA tie and non-arrival of the look-ahead.
 DEFAULT_REGRESSIONS = [
     ("fast", 3, 2075, False),    # -3.761: the hulls touched (3 targets faster than our top speed)
     ("fast", 30, 60, False),     # -0.914
     ("fast", 5, 1998, True),     # -0.018: 40 s 1-3 m beside a slow contact, its disc grew ~2 m between reports
                                  # and the perceived separation sank to -0.8 m (+2.87 with the grown disc)
+    ("fast", 8, 1415, True),     # -0.544: ts2 first tracked inside its 4 m (2 sigma) disc; every look-ahead candidate
+                                 # scored the overlap of now and the hold kept a near-stop 15 s (+0.51 now)
+    ("fast", 8, 2171, True),     # no arrival: 180 s at top speed ahead of ts2 (0.53 m/s, read faster) on its track
 ]
 
 
@@ -254,6 +274,7 @@ def test_that_faster_traffic_from_the_campaigns_is_escaped_sideways(family, seed
 @pytest.mark.slow
 @pytest.mark.parametrize("family,seed,index,noise", _params(PAST_REGRESSIONS + ESCAPE_REGRESSIONS
                                                              + NOISE_ESCAPE_REGRESSIONS + EARLY_BAND_REGRESSIONS
-                                                             + GROWTH_REGRESSIONS))
+                                                             + GROWTH_REGRESSIONS + MAX_CPA_TIE_REGRESSIONS
+                                                             + TERMINAL_REGRESSIONS))
 def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise)

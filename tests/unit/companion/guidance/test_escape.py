@@ -143,3 +143,65 @@ def test_that_the_escape_held_stays_while_it_keeps_most_of_the_clearance():
     assert np.allclose(kept.vel_ned_mps, held) and kept.clearance_m == pytest.approx(clear) and kept.safe
     fresh = escape_velocity(*args, env=ENV, horizon_s=50.0, clearance_m=3.0, previous=held, hold_clearance_m=0.0)
     assert not np.allclose(fresh.vel_ned_mps, held) and fresh.clearance_m >= 3.0
+
+
+def _later_clearance(vel, own_vel, ob, from_s=25.0):
+    """The least separation from from_s on of the track the look-ahead drives toward vel (own at 0, heading north)."""
+    t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+    s, course = math.hypot(vel[0], vel[1]), math.atan2(vel[1], vel[0])
+    tr = unicycle_tracks(np.zeros(2), 0.0, math.hypot(*own_vel), np.array([course]), np.array([s]), np.zeros(1), ENV, t)
+    k = int(round(from_s / 0.5))
+    return track_clearance_m(tr, t, 3.5, [ob])[0], track_clearance_m(tr[:, k:], t[k:], 3.5, [ob])[0]
+
+
+def test_that_inside_a_disc_the_max_cpa_tie_goes_to_an_escape_clear_again_later():
+    # fast-8-01415: the tracked disc came up around us (-2 m now, the least any candidate has): every candidate
+    # that does not close further scores the present's -2 m; the cheapest of them, U' = the contact's own
+    # velocity, stays 2 m inside it for the whole horizon while the truth closes. Rule 2(b): open the range.
+    ob = contact([-5.0, 0.0], [0.3, 0.0])
+    U, own_vel = np.array([0.3, 0.0]), np.array([0.4, 0.0])
+    stay, stay_later = _later_clearance(U, own_vel, ob)
+    assert stay == pytest.approx(-2.0, abs=0.01) and stay_later < -1.5      # U' ties and stays inside
+    choice = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0)
+    now, later = _later_clearance(choice.vel_ned_mps, own_vel, ob)
+    assert not choice.safe and choice.clearance_m == pytest.approx(-2.0, abs=0.01) and now == pytest.approx(-2.0, abs=0.01)
+    assert later >= 3.0                                                     # apart by the clearance asked, later
+
+
+def test_that_a_held_max_cpa_escape_that_stays_inside_the_disc_is_given_up():
+    # the hold (within 0.3 m of the largest clearance) kept a velocity that never left the disc (fast-8-01415:
+    # a near-stop held 15 s while the contact's truth closed 3 m); it must also be within the slack later on
+    ob = contact([-5.0, 0.0], [0.3, 0.0])
+    U, own_vel, held = np.array([-0.4, 0.0]), np.array([0.4, 0.0]), np.array([0.3, 0.0])
+    choice = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0,
+                             previous=held, hold_cost=0.05, hold_clearance_m=1.0, hold_max_cpa_m=0.3)
+    assert _later_clearance(held, own_vel, ob)[1] < -1.5
+    assert not np.allclose(choice.vel_ned_mps, held) and _later_clearance(choice.vel_ned_mps, own_vel, ob)[1] >= 3.0
+
+
+def test_that_a_clear_escape_ends_out_of_the_faster_contacts_path():
+    # fast-5-01425, fast-8-02171: running ahead on the track of a contact barely faster than us keeps the clearance
+    # over the horizon and was held for 200 s (no arrival). Rule 17(b), out of its path: stopped where the
+    # manoeuvre ends, the faster contact must still pass clear over the next 50 s.
+    ob = contact([-14.0, 0.0], [0.58, 0.0])      # dead astern, 0.58 m/s > our 0.55, 7 m of separation
+    U, own_vel = np.array([0.4, 0.0]), np.array([0.4, 0.0])
+    kw = dict(env=ENV, horizon_s=50.0, clearance_m=3.0)
+    ahead = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], **kw)
+    assert ahead.safe and abs(ahead.vel_ned_mps[1]) < 1e-9 and ahead.vel_ned_mps[0] > 0.5    # runs ahead on its track
+
+    def stopped_clear(vel):     # stopped where the look-ahead's track toward vel ends: the contact's least separation
+        t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+        tr = unicycle_tracks(np.zeros(2), 0.0, 0.4, np.array([math.atan2(vel[1], vel[0])]),
+                             np.array([math.hypot(*vel)]), np.zeros(1), ENV, t)
+        end = tr[0, -1]
+        later = contact(ob.pos_ned_m + 50.0 * ob.vel_ned_mps, ob.vel_ned_mps)
+        return track_clearance_m(np.repeat(tr[:, -1:], len(t), axis=1), t, 3.5, [later])[0], end
+
+    assert stopped_clear(ahead.vel_ned_mps)[0] < 0.0
+    out = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], terminal_s=50.0, terminal_obstacles=[ob], **kw)
+    assert out.safe and out.clearance_m >= 3.0
+    assert stopped_clear(out.vel_ned_mps)[0] >= 0.0
+    # the escape held on the contact's track is given up for it as well
+    held = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], terminal_s=50.0, terminal_obstacles=[ob],
+                           previous=ahead.vel_ned_mps, hold_cost=0.05, hold_clearance_m=1.0, **kw)
+    assert np.allclose(held.vel_ned_mps, out.vel_ned_mps)

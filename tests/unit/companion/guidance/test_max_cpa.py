@@ -4,10 +4,19 @@ loop of 146 velocities x k contacts made a cycle under a forged-contact attack ~
 import math
 
 import numpy as np
+import pytest
 
 from companion.guidance.avoidance import _separation_within_m, max_cpa_velocity
 from companion.obstacle import Obstacle
 from companion.zones import ZONE_IDENT_PREFIX
+
+
+def separation_from_m(own, v, ob, radii, t0, t1):
+    """Least disc separation over [t0, t1] at constant velocities: the closest approach time clamped to it."""
+    r, w = ob.pos_ned_m - own, ob.vel_ned_mps - v
+    ww = float(w @ w)
+    t = t0 if ww < 1e-12 else min(t1, max(t0, -float(r @ w) / ww))
+    return float(np.hypot(*(r + w * t))) - radii
 
 
 def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s):
@@ -21,9 +30,12 @@ def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s):
     for v in cands:
         seps = [(_separation_within_m(own, v, ob, own_R + ob.disc_radius_m, horizon_s),
                  ob.ident.startswith(ZONE_IDENT_PREFIX)) for ob in obstacles]
+        later = [d if z else separation_from_m(own, v, ob, own_R + ob.disc_radius_m, 0.5 * horizon_s, horizon_s)
+                 for (d, z), ob in zip(seps, obstacles)]
         sep = min((d for d, _ in seps), default=math.inf)
         shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
-        key = (round(shore, 2), round(sep, 2), -float(np.hypot(*(v - U))))
+        key = (round(shore, 2), round(sep, 2), round(min(min(later, default=math.inf), 0.0), 2),
+               -float(np.hypot(*(v - U))))
         if best_key is None or key > best_key:
             best, best_key, best_sep = v, key, sep
     return best, best_sep
@@ -46,3 +58,27 @@ def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition
         got_v, got_sep = max_cpa_velocity(U, own, 1.5, obs, max_speed_mps=v_max, horizon_s=horizon)
         np.testing.assert_array_equal(got_v, want_v)
         assert got_sep == want_sep or abs(got_sep - want_sep) <= 1e-12 * max(1.0, abs(want_sep))  # hypot: 1 ulp
+
+
+def test_that_inside_a_disc_the_tie_goes_to_the_velocity_apart_again_over_the_second_half():
+    # fast-8-01505: the tracked disc came up around us, 1 m of overlap now, the contact closing at 0.3 m/s.
+    # Every velocity that opens the range scores the present's -1 m; of those the nearest U' (0.36 m/s,
+    # 30 deg off the contact's course) opens it at a few cm/s and is still 0.4 m inside 12.5 s on, while
+    # the truth closes. The answer: the nearest U' of those apart over the horizon's second half (Rule 2(b)).
+    ob = Obstacle("mmsi:1", np.array([-6.0, 0.0]), np.array([0.3, 0.0]), 3.5, 2.0)
+    U, v_max, horizon = np.array([-0.4, 0.0]), 0.55, 25.0
+    V, sep = max_cpa_velocity(U, np.zeros(2), 3.5, [ob], max_speed_mps=v_max, horizon_s=horizon)
+    assert sep == pytest.approx(-1.0)
+    assert separation_from_m(np.zeros(2), V, ob, 7.0, 12.5, 25.0) >= 0.0
+    slow = 0.66 * v_max * np.array([math.cos(math.pi / 6), math.sin(math.pi / 6)])    # what the old tie took
+    assert _separation_within_m(np.zeros(2), slow, ob, 7.0, horizon) == pytest.approx(-1.0)
+    assert separation_from_m(np.zeros(2), slow, ob, 7.0, 12.5, 25.0) < -0.3
+    # and it is the nearest U' among the candidates that tie now and are apart later (enumerated)
+    apart = []
+    for k in range(48):
+        for f in (1.0, 0.66, 0.33):
+            v = f * v_max * np.array([math.cos(2 * math.pi * k / 48), math.sin(2 * math.pi * k / 48)])
+            if round(_separation_within_m(np.zeros(2), v, ob, 7.0, horizon), 2) == -1.0 and \
+                    separation_from_m(np.zeros(2), v, ob, 7.0, 12.5, 25.0) >= 0.0:
+                apart.append(float(np.hypot(*(v - U))))
+    assert float(np.hypot(*(V - U))) == pytest.approx(min(apart))
