@@ -34,7 +34,8 @@ def check(summary: dict, out: Path, n_controlled: int) -> None:
 
 
 def test_that_case_1_passes_over_mavlink_in_guided_mode(tmp_path):
-    summary = run_sitl(CASE1, tmp_path, speedup=20.0, output="guided", quiet=True)
+    # hold: the crafts start together (a start-up offset of 3 s or more took Case 1's slow mode: test_sitl_recordings)
+    summary = run_sitl(CASE1, tmp_path, speedup=20.0, output="guided", quiet=True, hold=True)
     check(summary, tmp_path, 2)
     for name in ("craft1", "craft2"):
         st = json.loads((tmp_path / f"{name}.stats.json").read_text())
