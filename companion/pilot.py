@@ -395,8 +395,9 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
                                               clearance_m=ESCAPE_CLEARANCE_M, previous=memory.escape_vel,
                                               hold_cost=ESCAPE_HOLD_COST, hold_clearance_m=ESCAPE_HOLD_CLEARANCE_M,
                                               hold_max_cpa_m=ESCAPE_MAX_CPA_HOLD_M,
-                                              terminal_s=ESCAPE_TERMINAL_BANDS * params.band_time_s,
-                                              terminal_obstacles=fast)
+                                              terminal_s=ESCAPE_TERMINAL_BANDS * params.band_time_s
+                                              if g.escape_out_of_path else 0.0,
+                                              terminal_obstacles=fast, apart_later=g.max_cpa_apart_later)
     rules = dict(rules)
     for ob in fast:
         rules[ob.ident] = f"{_ESCAPE_RULE} ({rules.get(ob.ident, _NO_ROLE_RULE)})"
@@ -495,7 +496,7 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
     cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
                        margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
-                       stacked=stacked, grow=grow)
+                       stacked=stacked, grow=grow, max_cpa_apart_later=g.max_cpa_apart_later)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"

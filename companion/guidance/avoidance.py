@@ -414,29 +414,32 @@ def separations_within_m(own_pos_ned_m: np.ndarray, vels_ned_mps: np.ndarray, ob
 
 
 def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
-                     obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float) -> tuple[np.ndarray, float]:
+                     obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float,
+                     apart_later: bool = False) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
     Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
     does not, whatever the traffic; among those the least zone overlap wins, then the worst contact.
-    Ties (within 1 cm) go to the velocity nearest the desired one; when the largest separation is an overlap,
-    first to the velocity that is apart again over the horizon's second half (its least separation there, up
-    to 0). The tie is the rule when the least separation is now (the discs already overlap, or the tracked disc
-    came up around us):
+    Ties (within 1 cm) go to the velocity nearest the desired one; with ``apart_later`` ([guidance]
+    max_cpa_apart_later, default off) and the largest separation an overlap, first to the velocity that is apart
+    again over the horizon's second half (its least separation there, up to 0). The tie is the rule when the least
+    separation is now (the discs already overlap, or the tracked disc came up around us):
     every velocity that does not close further scores it, and the nearest U' among them may open the range
     at a few cm/s while the contact's truth closes (fast-8-01415, 01505; Rule 2(b): the action that best aids
-    to avoid collision opens the range). Cost: two (146, k) array passes (:func:`separations_within_m`), not
-    146 k Python calls (~45 ms at 30 contacts)."""
+    to avoid collision opens the range). Cost: one (146, k) array pass (:func:`separations_within_m`; two with
+    ``apart_later``), not 146 k Python calls (~45 ms at 30 contacts)."""
     U = np.asarray(desired_vel_ned_mps, float)
     cands = _escape_candidates(U, max_speed_mps)
     seps, zone = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s)
-    later, _ = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s,
-                                    from_s=0.5 * horizon_s)
     sep_min = seps.min(axis=1, initial=math.inf)
     sep_c = sep_min.tolist()
     # only when every velocity overlaps: elsewhere the nearest U' of the ties is the answer, as before
-    later_c = (np.minimum(later.min(axis=1, initial=math.inf), 0.0) if round(float(sep_min.max(initial=-math.inf)), 2) < 0.0
-               else np.zeros(len(cands))).tolist()
+    if apart_later and round(float(sep_min.max(initial=-math.inf)), 2) < 0.0:
+        later, _ = separations_within_m(own_pos_ned_m, cands, obstacles, own_disc_radius_m, horizon_s,
+                                        from_s=0.5 * horizon_s)
+        later_c = np.minimum(later.min(axis=1, initial=math.inf), 0.0).tolist()
+    else:
+        later_c = [0.0] * len(cands)
     shore_c = np.minimum(seps[:, zone], 0.0).min(axis=1, initial=0.0).tolist()
     dist_c = np.hypot(cands[:, 0] - U[0], cands[:, 1] - U[1]).tolist()
     best, best_key, best_sep = 0, None, -math.inf
@@ -510,7 +513,8 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                 departure_cost: dict[str, float] | None = None, horizon_s: float, h_s: float, margin_m: float,
                 max_speed_mps: float,
                 backend: Backend = "daqp", stacked=None,
-                grow: Callable[[Obstacle, int], Obstacle] | None = None) -> ConeAvoidance:
+                grow: Callable[[Obstacle, int], Obstacle] | None = None,
+                max_cpa_apart_later: bool = False) -> ConeAvoidance:
     """min ||V - U'||^2 subject to one cone half-plane per contact and the speed octagon.
 
     ``sides``: the side asked for per contact (None or missing: the nearer edge); ``radial``:
@@ -650,7 +654,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     # the shore counts whether its cone bites or not: the escape must not run aground
     considered = considered + [ob for ob in everyone if is_zone_ident(ob.ident) and ob not in considered]
     V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, considered,
-                              max_speed_mps=max_speed_mps, horizon_s=horizon_s)
+                              max_speed_mps=max_speed_mps, horizon_s=horizon_s, apart_later=max_cpa_apart_later)
     worst = [ob.ident for ob in considered
              if _separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
     shore = any(is_zone_ident(ob.ident) for ob in considered)

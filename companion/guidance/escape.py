@@ -14,13 +14,15 @@ constant-velocity prediction of every contact:
                   (a zone edge: the half-plane it stands for)
 
 The answer is the candidate velocity s_c (cos psi_c, sin psi_c) of least |V_c - U'|^2 among those
-whose clearance is at least ``clearance_m`` and, where any is, that end out of the faster contacts' path
-(``terminal_obstacles``: stopped where the track ends, clear of each for ``terminal_s`` more; Rule 17(b))
-(the previous answer gets ``hold_cost`` of credit and
+whose clearance is at least ``clearance_m`` and, with ``terminal_s`` > 0 ([guidance] escape_out_of_path, off by
+default) and where any is, that end out of the faster contacts' path (``terminal_obstacles``: stopped where the
+track ends, clear of each for ``terminal_s`` more; Rule 17(b)) (the previous answer gets ``hold_cost`` of credit and
 ``hold_clearance_m`` of slack: no toggling between near-equal manoeuvres); if none is, the one of largest clearance (max CPA
 over the whole horizon and with the turn it takes, which the band-time max-CPA search lacks), or the previous answer
 while its clearance is within ``hold_clearance_m`` of the largest (under AIS noise near-equal courses on either side
-of a contact otherwise swapped with each report).
+of a contact otherwise swapped with each report). With ``apart_later`` ([guidance] max_cpa_apart_later, off by
+default) and every candidate overlapping, ties in that largest clearance go first to the candidate clear again over
+the horizon's second half, and the hold must stay within its slack there too.
 Pure numpy; the pilot (companion/pilot.py) decides when to ask.
 """
 
@@ -114,10 +116,12 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
                     hold_cost: float = 0.01, hold_clearance_m: float = 0.0,
                     hold_max_cpa_m: float | None = None, terminal_s: float = 0.0,
-                    terminal_obstacles: Sequence[Obstacle] = ()) -> EscapeChoice:
+                    terminal_obstacles: Sequence[Obstacle] = (), apart_later: bool = False) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
-    acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step)."""
+    acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step).
+    ``apart_later`` ([guidance] max_cpa_apart_later) and ``terminal_s`` > 0 ([guidance] escape_out_of_path): session
+    14's two fixes, off by default (module docstring)."""
     U = np.asarray(desired_vel_ned_mps, float)
     speed = float(math.hypot(own_vel_ned_mps[0], own_vel_ned_mps[1]))
     courses = np.radians(np.arange(0.0, 360.0, COURSE_STEP_DEG))
@@ -142,7 +146,8 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     # cheapest, which held a near-stop while the contact closed (fast-8-01415, Rule 2(b))
     # (only when the largest clearance is an overlap: elsewhere the ties go to the cheapest, as before; fast-5-01346
     # lost its arrival with the tie-break everywhere)
-    later = np.round(np.minimum(later, clearance_m), 2) if round(float(clear.max()), 2) < 0.0 else np.zeros(len(C))
+    later = (np.round(np.minimum(later, clearance_m), 2) if apart_later and round(float(clear.max()), 2) < 0.0
+             else np.zeros(len(C)))
     V = np.stack([S * np.cos(C), S * np.sin(C)], axis=-1)
     cost = np.sum((V - U) ** 2, axis=1)
     safe = clear >= clearance_m

@@ -57,6 +57,11 @@ class GuidanceSettings:
     trigger: Trigger = spec("risk", doc="bands of Algorithm 1: distance (paper) | risk (distance or time to contact)")
     risk_lead_s: float = spec(15.0, unit="s", lo=0.0, hi=120.0,
                               doc="band time = hull escape time + this (companion.guidance.risk)")
+    # session 14's two fixes, opt-in until a 10^4 proof runs on them (README: issue 10)
+    max_cpa_apart_later: bool = spec(False, doc="with every velocity overlapping, the max-CPA tie goes to the velocity "
+                                     "apart again over the horizon's second half (Rule 2(b)), not the nearest U'")
+    escape_out_of_path: bool = spec(False, doc="a clear look-ahead escape must end out of the faster contacts' path "
+                                    "(Rule 17(b)): stopped where its track ends, clear of each for two band times more")
 
     def __post_init__(self) -> None:
         if not self.d_cr_m > self.sigma_m:

@@ -205,15 +205,19 @@ GROWTH_REGRESSIONS = [
                                  # (+0.60 now)
     ("fast", 5, 3202, True),     # no arrival (1 of 2)
 ]
+# Session 14's two fixes, opt-in ([guidance] keys, default off until a 10^4 proof runs on them): these cases run
+# with both keys on (SESSION_14_FIXES).
+SESSION_14_FIXES = ("guidance.max_cpa_apart_later=true", "guidance.escape_out_of_path=true")
 # The seed-8 noise proof (snapshot 031ff54): with every velocity overlapping (the tracked disc came up around us),
 # the max-CPA ties went to the nearest U', which opened the range at a few cm/s (companion.guidance.escape,
-# avoidance.max_cpa_velocity: now to the velocity apart again over the horizon's second half). No arrival:
+# avoidance.max_cpa_velocity: with max_cpa_apart_later to the velocity apart again over the horizon's second half).
+# No arrival:
 MAX_CPA_TIE_REGRESSIONS = [
     ("fast", 8, 969, True), ("fast", 8, 1267, True),     # 1 of 2 arrived each (both arrive now)
 ]
 # No arrival: the look-ahead ran ahead on the track of a contact about as fast as us (clear over its horizon, so
-# held for 100-200 s); a clear escape now also ends out of the faster contacts' path (escape.escape_velocity
-# terminal_s, Rule 17(b)). The seed-5 ones of session 13 (224, 410, 1425 open since the early band; 4174, 5511
+# held for 100-200 s); with escape_out_of_path a clear escape also ends out of the faster contacts' path
+# (escape.escape_velocity terminal_s, Rule 17(b)). The seed-5 ones of session 13 (224, 410, 1425 open since the early band; 4174, 5511
 # found later) and the seed-8 proof's:
 TERMINAL_REGRESSIONS = [
     ("fast", 5, 224, True), ("fast", 5, 410, True), ("fast", 5, 1425, True), ("fast", 5, 4174, True),
@@ -223,14 +227,17 @@ TERMINAL_REGRESSIONS = [
     ("fast", 8, 3285, True),     # 1 of 2 arrived (found later; arrives with the out-of-path check, not traced further)
 ]
 # In the default run (a few seconds each): the hull collision and the seed-30 overlap of the last measurement,
-# the seed-5 overlap the grown disc fixed, and the seed-8 overlap of the max-CPA tie and non-arrival of the look-ahead.
+# and the seed-5 overlap the grown disc fixed.
 DEFAULT_REGRESSIONS = [
     ("fast", 3, 2075, False),    # -3.761: the hulls touched (3 targets faster than our top speed)
     ("fast", 30, 60, False),     # -0.914
     ("fast", 5, 1998, True),     # -0.018: 40 s 1-3 m beside a slow contact, its disc grew ~2 m between reports
                                  # and the perceived separation sank to -0.8 m (+2.87 with the grown disc)
+]
+# In the default run with SESSION_14_FIXES: the seed-8 overlap of the max-CPA tie, the look-ahead's non-arrival.
+DEFAULT_FIXES_REGRESSIONS = [
     ("fast", 8, 1415, True),     # -0.544: ts2 first tracked inside its 4 m (2 sigma) disc; every look-ahead candidate
-                                 # scored the overlap of now and the hold kept a near-stop 15 s (+0.51 now)
+                                 # scored the overlap of now and the hold kept a near-stop 15 s (+0.51 with the fix)
     ("fast", 8, 2171, True),     # no arrival: 180 s at top speed ahead of ts2 (0.53 m/s, read faster) on its track
 ]
 
@@ -252,11 +259,12 @@ def _params(cases):
             if c in KNOWN_BROKEN else pytest.param(*c, id=_regression_id(c)) for c in cases]
 
 
-def _run_campaign_case(family, seed, index, noise):
+def _run_campaign_case(family, seed, index, noise, overrides=()):
     import zlib
     from tools import campaign_random
     stem = campaign_random.scenario_name(family, seed, index)
-    spec = campaign.RunSpec(stem, "default", campaign.settings_for(None, []), f"{family}:{seed}:{index}", None,
+    spec = campaign.RunSpec(stem, "default", campaign.settings_for(None, list(overrides)), f"{family}:{seed}:{index}",
+                            None,
                             (seed ^ zlib.crc32(stem.encode())) if noise else None)   # tools.campaign.plan's seed
     row = campaign.run_one(spec)["row"]
     assert not row["error"], row["error"]
@@ -271,10 +279,21 @@ def test_that_faster_traffic_from_the_campaigns_is_escaped_sideways(family, seed
     _run_campaign_case(family, seed, index, noise)
 
 
+@pytest.mark.parametrize("family,seed,index,noise", DEFAULT_FIXES_REGRESSIONS,
+                         ids=[_regression_id(c) for c in DEFAULT_FIXES_REGRESSIONS])
+def test_that_session_14s_opt_in_fixes_keep_their_cases_clear_and_arriving(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("family,seed,index,noise", _params(PAST_REGRESSIONS + ESCAPE_REGRESSIONS
                                                              + NOISE_ESCAPE_REGRESSIONS + EARLY_BAND_REGRESSIONS
-                                                             + GROWTH_REGRESSIONS + MAX_CPA_TIE_REGRESSIONS
-                                                             + TERMINAL_REGRESSIONS))
+                                                             + GROWTH_REGRESSIONS))
 def test_that_the_campaigns_escapable_overlaps_are_kept_clear(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family,seed,index,noise", _params(MAX_CPA_TIE_REGRESSIONS + TERMINAL_REGRESSIONS))
+def test_that_session_14s_opt_in_fixes_keep_the_campaigns_cases_clear_and_arriving(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES)

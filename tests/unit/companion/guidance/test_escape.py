@@ -162,10 +162,13 @@ def test_that_inside_a_disc_the_max_cpa_tie_goes_to_an_escape_clear_again_later(
     U, own_vel = np.array([0.3, 0.0]), np.array([0.4, 0.0])
     stay, stay_later = _later_clearance(U, own_vel, ob)
     assert stay == pytest.approx(-2.0, abs=0.01) and stay_later < -1.5      # U' ties and stays inside
-    choice = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0)
+    kw = dict(env=ENV, horizon_s=50.0, clearance_m=3.0)
+    choice = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], apart_later=True, **kw)
     now, later = _later_clearance(choice.vel_ned_mps, own_vel, ob)
     assert not choice.safe and choice.clearance_m == pytest.approx(-2.0, abs=0.01) and now == pytest.approx(-2.0, abs=0.01)
     assert later >= 3.0                                                     # apart by the clearance asked, later
+    off = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], **kw)  # the default ([guidance] key off): U'
+    assert np.allclose(off.vel_ned_mps, U) and off.clearance_m == pytest.approx(-2.0, abs=0.01)
 
 
 def test_that_a_held_max_cpa_escape_that_stays_inside_the_disc_is_given_up():
@@ -173,10 +176,12 @@ def test_that_a_held_max_cpa_escape_that_stays_inside_the_disc_is_given_up():
     # a near-stop held 15 s while the contact's truth closed 3 m); it must also be within the slack later on
     ob = contact([-5.0, 0.0], [0.3, 0.0])
     U, own_vel, held = np.array([-0.4, 0.0]), np.array([0.4, 0.0]), np.array([0.3, 0.0])
-    choice = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], env=ENV, horizon_s=50.0, clearance_m=3.0,
-                             previous=held, hold_cost=0.05, hold_clearance_m=1.0, hold_max_cpa_m=0.3)
+    kw = dict(env=ENV, horizon_s=50.0, clearance_m=3.0, previous=held, hold_cost=0.05, hold_clearance_m=1.0,
+              hold_max_cpa_m=0.3)
+    choice = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], apart_later=True, **kw)
     assert _later_clearance(held, own_vel, ob)[1] < -1.5
     assert not np.allclose(choice.vel_ned_mps, held) and _later_clearance(choice.vel_ned_mps, own_vel, ob)[1] >= 3.0
+    assert np.allclose(escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], **kw).vel_ned_mps, held)  # off: held
 
 
 def test_that_a_clear_escape_ends_out_of_the_faster_contacts_path():

@@ -19,8 +19,9 @@ def separation_from_m(own, v, ob, radii, t0, t1):
     return float(np.hypot(*(r + w * t))) - radii
 
 
-def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s):
-    """The definition, one velocity and one contact at a time."""
+def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s, apart_later=False):
+    """The definition, one velocity and one contact at a time (``apart_later``: ties then to the least separation
+    over the horizon's second half, up to 0; it decides only when every velocity overlaps)."""
     cands = [np.zeros(2), np.asarray(U, float)]
     for k in range(48):
         a = 2.0 * math.pi * k / 48
@@ -34,14 +35,15 @@ def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s):
                  for (d, z), ob in zip(seps, obstacles)]
         sep = min((d for d, _ in seps), default=math.inf)
         shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
-        key = (round(shore, 2), round(sep, 2), round(min(min(later, default=math.inf), 0.0), 2),
+        key = (round(shore, 2), round(sep, 2), round(min(min(later, default=math.inf), 0.0), 2) if apart_later else 0.0,
                -float(np.hypot(*(v - U))))
         if best_key is None or key > best_key:
             best, best_key, best_sep = v, key, sep
     return best, best_sep
 
 
-def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition():
+@pytest.mark.parametrize("apart_later", [False, True])
+def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition(apart_later):
     rng = np.random.default_rng(0)
     for _ in range(80):
         obs = []
@@ -54,8 +56,9 @@ def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition
         U = rng.uniform(-1.5, 1.5, 2) if rng.random() < 0.9 else np.zeros(2)
         own = rng.uniform(-2, 2, 2)
         v_max, horizon = float(rng.uniform(0.5, 3)), float(rng.uniform(5, 60))
-        want_v, want_sep = scalar_max_cpa(U, own, 1.5, obs, v_max, horizon)
-        got_v, got_sep = max_cpa_velocity(U, own, 1.5, obs, max_speed_mps=v_max, horizon_s=horizon)
+        want_v, want_sep = scalar_max_cpa(U, own, 1.5, obs, v_max, horizon, apart_later)
+        got_v, got_sep = max_cpa_velocity(U, own, 1.5, obs, max_speed_mps=v_max, horizon_s=horizon,
+                                          apart_later=apart_later)
         np.testing.assert_array_equal(got_v, want_v)
         assert got_sep == want_sep or abs(got_sep - want_sep) <= 1e-12 * max(1.0, abs(want_sep))  # hypot: 1 ulp
 
@@ -64,15 +67,18 @@ def test_that_inside_a_disc_the_tie_goes_to_the_velocity_apart_again_over_the_se
     # fast-8-01505: the tracked disc came up around us, 1 m of overlap now, the contact closing at 0.3 m/s.
     # Every velocity that opens the range scores the present's -1 m; of those the nearest U' (0.36 m/s,
     # 30 deg off the contact's course) opens it at a few cm/s and is still 0.4 m inside 12.5 s on, while
-    # the truth closes. The answer: the nearest U' of those apart over the horizon's second half (Rule 2(b)).
+    # the truth closes. The answer ([guidance] max_cpa_apart_later): the nearest U' of those apart over the
+    # horizon's second half (Rule 2(b)).
     ob = Obstacle("mmsi:1", np.array([-6.0, 0.0]), np.array([0.3, 0.0]), 3.5, 2.0)
     U, v_max, horizon = np.array([-0.4, 0.0]), 0.55, 25.0
-    V, sep = max_cpa_velocity(U, np.zeros(2), 3.5, [ob], max_speed_mps=v_max, horizon_s=horizon)
+    V, sep = max_cpa_velocity(U, np.zeros(2), 3.5, [ob], max_speed_mps=v_max, horizon_s=horizon, apart_later=True)
     assert sep == pytest.approx(-1.0)
     assert separation_from_m(np.zeros(2), V, ob, 7.0, 12.5, 25.0) >= 0.0
-    slow = 0.66 * v_max * np.array([math.cos(math.pi / 6), math.sin(math.pi / 6)])    # what the old tie took
+    slow = 0.66 * v_max * np.array([math.cos(math.pi / 6), math.sin(math.pi / 6)])    # what the default tie takes
     assert _separation_within_m(np.zeros(2), slow, ob, 7.0, horizon) == pytest.approx(-1.0)
     assert separation_from_m(np.zeros(2), slow, ob, 7.0, 12.5, 25.0) < -0.3
+    old, old_sep = max_cpa_velocity(U, np.zeros(2), 3.5, [ob], max_speed_mps=v_max, horizon_s=horizon)
+    assert old_sep == pytest.approx(-1.0) and np.allclose(np.abs(old), np.abs(slow))   # off: the nearest U' of the ties
     # and it is the nearest U' among the candidates that tie now and are apart later (enumerated)
     apart = []
     for k in range(48):
