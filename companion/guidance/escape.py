@@ -73,14 +73,15 @@ def track_clearance_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: fl
                 obstacles: Sequence[Obstacle]) -> np.ndarray:
     """Least disc separation (M,) of each own track (M, K, 2) over the times t_s (K,) and the obstacles
     (constant velocity from t = 0); a zone edge (companion.zones) counts as its half-plane."""
-    return track_clearances_m(tracks, t_s, own_disc_radius_m, obstacles)[0]
+    return track_clearances_m(tracks, t_s, own_disc_radius_m, obstacles, from_index=None)[0]
 
 
 def track_clearances_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle],
-                       from_index: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(:func:`track_clearance_m`, the same least over the times t_s[from_index:] only), each (M,)."""
+                       from_index: int | None = 0) -> tuple[np.ndarray, np.ndarray | None]:
+    """(:func:`track_clearance_m`, the same least over the times t_s[from_index:] only), each (M,); the second
+    None with ``from_index`` None (not asked: no second pass over the separations)."""
     worst = np.full(tracks.shape[0], np.inf)
-    later = np.full(tracks.shape[0], np.inf)
+    later = None if from_index is None else np.full(tracks.shape[0], np.inf)
     for ob in obstacles:
         radii = own_disc_radius_m + ob.disc_radius_m
         if is_zone_ident(ob.ident):
@@ -93,7 +94,8 @@ def track_clearances_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: f
             rel = tracks - traj[None]
             sep = np.hypot(rel[..., 0], rel[..., 1]) - radii
         worst = np.minimum(worst, sep.min(axis=1))
-        later = np.minimum(later, sep[:, from_index:].min(axis=1))
+        if later is not None:
+            later = np.minimum(later, sep[:, from_index:].min(axis=1))
     return worst, later
 
 
@@ -140,7 +142,8 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     t = np.arange(0.0, horizon_s + 1e-9, STEP_S)
     tracks = unicycle_tracks(np.asarray(own_pos_ned_m, float), heading_rad, speed, change, S, np.zeros(len(C)),
                              env, t)
-    clear, later = track_clearances_m(tracks, t, own_disc_radius_m, obstacles, from_index=len(t) // 2)
+    clear, later = track_clearances_m(tracks, t, own_disc_radius_m, obstacles,
+                                      from_index=len(t) // 2 if apart_later else None)
     # without a clear candidate: a tie in the least clearance (it is now: the tracked disc came up around us)
     # goes to the candidate clear again over the horizon's second half (up to the clearance asked), not to the
     # cheapest, which held a near-stop while the contact closed (fast-8-01415, Rule 2(b))

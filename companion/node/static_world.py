@@ -35,7 +35,6 @@ class StaticWorld:
         self.fence_items: tuple[FenceItem, ...] | None = None
         self.download: FenceDownload | None = None
         self.next_poll_s = -float("inf")
-        self.first_read_over = False   # the start-up wait ends once, whatever its outcome
         self.route: RouteState | None = None
         self.home: Home | None = None
         self.counters = {"fence_downloads": 0, "fence_changes": 0, "fence_failures": 0, "route_replans": 0}
@@ -50,7 +49,8 @@ class StaticWorld:
         fence is in, the autopilot says it has none (a count of 0), or the download fails. An autopilot
         that never answers the list is waited for only as long as the protocol's retries last
         (``FenceDownload``: 6 requests 1.5 s apart, 9 s), not for ever."""
-        if not self.use_fence or self.home is None or self.first_read_over:
+        over = self.counters["fence_downloads"] + self.counters["fence_failures"] > 0   # once, whatever its outcome
+        if not self.use_fence or self.home is None or over:
             return False
         d = self.download     # None: home just came, the list request goes out at the next tick
         return d is None or (not d.failed and not d.done and (d.count is None or d.count > 0))
@@ -81,7 +81,6 @@ class StaticWorld:
         if self.download.failed:
             self.counters["fence_failures"] += 1
             self.log("fence download got no answer: keeping the zones we have")
-            self.first_read_over = True
             self.download, self.next_poll_s = None, now_s + self.poll_s
             return None
         if ask is None:
@@ -92,7 +91,6 @@ class StaticWorld:
         if kind == "item":
             return mav.mission_request_int_encode(target_system, 1, seq, MISSION_TYPE_FENCE)
         self._finish()
-        self.first_read_over = True
         self.download, self.next_poll_s = None, now_s + self.poll_s
         return mav.mission_ack_encode(target_system, 1, 0, MISSION_TYPE_FENCE)
 

@@ -111,9 +111,13 @@ def boot(node, ap, mode, goal=(30.0, 0.0)):
     for m in ap.mission(*goal):
         node.handle(m)
     node.tick()                         # the fence list request, answered "none" as an autopilot without one
-    for m in node.link.answers:
+    _deliver_answers(node)
+
+
+def _deliver_answers(node):
+    answers, node.link.answers = node.link.answers, []
+    for m in answers:
         node.handle(m)
-    node.link.answers = []
 
 
 def sail(node, ap, clock, t0, t1, pos=(0.0, 0.0), vel=(0.0, 0.0), heading_deg=0.0, rate_hz=10.0,
@@ -130,9 +134,7 @@ def sail(node, ap, clock, t0, t1, pos=(0.0, 0.0), vel=(0.0, 0.0), heading_deg=0.
         clock.t += 1.0 / rate_hz
         for m in extra(t):
             node.handle(m)
-        answers, node.link.answers = node.link.answers, []
-        for m in answers:
-            node.handle(m)
+        _deliver_answers(node)
         node.handle(ap.attitude(t, heading_deg))
         node.handle(ap.fix(t, *pos, vel, heading_deg))
         node.tick()
