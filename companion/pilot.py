@@ -152,9 +152,11 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
     else:
         in_range, nid, d = [], None, math.inf
+        pn, pe, own_R, rng, hypot = pos[0], pos[1], params.disc_radius_m, g.sensing_range_m, math.hypot
         for ob in obstacles:  # one pass: range filter and nearest, each separation computed once
-            sep = disc_separation_m(pos, params.disc_radius_m, ob.pos_ned_m, ob.disc_radius_m)
-            if sep <= g.sensing_range_m:
+            q = ob.pos_ned_m   # disc_separation_m's operations, inline (a call per contact cost ~0.2 us)
+            sep = hypot(pn - q[0], pe - q[1]) - (own_R + ob.disc_radius_m)
+            if sep <= rng:
                 in_range.append(ob)
                 if sep < d:
                     nid, d = ob.ident, sep
@@ -477,12 +479,13 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
     g = params.settings.guidance
     asked, radial, rules, cost = {}, set(), {}, {}
     contacts = plan.colregs_memory.contacts
+    latched, roles, top = memory.sides.get, plan.roles.get, g.max_speed_mps
     for ob in plan.obstacles:
         contact = contacts.get(ob.ident)
         if contact is None:  # no role held (most contacts when there are many): what _rule_side gives then
-            asked[ob.ident], rules[ob.ident] = memory.sides.get(ob.ident), _NO_ROLE_RULE
+            asked[ob.ident], rules[ob.ident] = latched(ob.ident), _NO_ROLE_RULE
             continue
-        side, stand_on, rule = _rule_side(plan.roles.get(ob.ident, "none"), contact, ob, g.max_speed_mps)
+        side, stand_on, rule = _rule_side(roles(ob.ident, "none"), contact, ob, top)
         if side is not None and abs(colregs.relative_bearing_rad(pos, heading_rad, ob.pos_ned_m)) > math.pi / 2:
             side, rule = None, rule + " (contact abaft the beam: nearer edge)"
         if stand_on:
@@ -490,7 +493,7 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         if side is not None:
             asked[ob.ident], cost[ob.ident] = side, RULE_DEPARTURE_COST
         else:
-            asked[ob.ident] = memory.sides.get(ob.ident)
+            asked[ob.ident] = latched(ob.ident)
         rules[ob.ident] = rule
     grow, stacked = _grown_discs(plan.obstacles, plan.stacked, g.h_s)
     cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
@@ -502,10 +505,9 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
             rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"
     for ident in cone.unavoidable:
         rules[ident] = "2(b): no safe velocity, largest CPA"
-    held = set(plan.colregs_memory.contacts)
-    sides = {i: sd for i, sd in cone.sides.items() if i in held or asked.get(i) is not None or i in memory.sides}
-    present = {ob.ident for ob in plan.obstacles}
-    sides = {i: sd for i, sd in sides.items() if i in present}
+    # latched: a held contact's, an asked one's, or one latched before (cone.sides names only plan.obstacles)
+    held, latched = contacts, memory.sides
+    sides = {i: sd for i, sd in cone.sides.items() if i in held or asked.get(i) is not None or i in latched}
     return cone.result, rules, cone.unavoidable, sides
 
 

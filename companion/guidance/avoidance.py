@@ -476,25 +476,33 @@ def _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides,
         stacked = (np.array([ob.pos_ned_m for ob in obstacles], dtype=float).reshape(-1, 2),
                    np.array([ob.vel_ned_mps for ob in obstacles], dtype=float).reshape(-1, 2),
                    np.array([ob.disc_radius_m for ob in obstacles], dtype=float))
-    codes = _SIDE_CODES
-    asked = np.array([codes[sides.get(ob.ident)] for ob in obstacles], dtype=np.int64)
-    is_radial = np.array([ob.ident in radial for ob in obstacles], dtype=np.bool_) if radial else np.zeros(k, np.bool_)
-    cost = np.array([departure_cost.get(ob.ident, DEFAULT_DEPARTURE_COST) for ob in obstacles], dtype=float)
+    codes, get_side = _SIDE_CODES, sides.get
+    idents = [ob.ident for ob in obstacles]
+    asked_sides = [get_side(i) for i in idents]
+    asked = np.array([codes[sd] for sd in asked_sides], dtype=np.int64)
+    is_radial = np.array([i in radial for i in idents], dtype=np.bool_) if radial else np.zeros(k, np.bool_)
+    get_cost, default = departure_cost.get, DEFAULT_DEPARTURE_COST
+    cost = np.array([get_cost(i, default) for i in idents], dtype=float)
     x = np.empty(2)
     side_out, changed, threat = np.empty(k, np.int64), np.empty(k, np.bool_), np.empty(k, np.bool_)
+    (own_n, own_e), (Un, Ue) = np.asarray(own_pos_ned_m, float).tolist(), U.tolist()   # plain floats, same values
     t0 = time.perf_counter()
     status, active = cone_kernel.cone_qp(
-        stacked[0], stacked[1], stacked[2], is_radial, asked, cost, float(own_pos_ned_m[0]), float(own_pos_ned_m[1]),
-        float(own_disc_radius_m), float(U[0]), float(U[1]), float(horizon_s), float(h_s), float(margin_m),
-        float(max_speed_mps), MAX_SIDE_CHOICES, _OCT, x, side_out, changed, threat)
+        stacked[0], stacked[1], stacked[2], is_radial, asked, cost, own_n, own_e, float(own_disc_radius_m), Un, Ue,
+        float(horizon_s), float(h_s), float(margin_m), float(max_speed_mps), MAX_SIDE_CHOICES, _OCT, x, side_out,
+        changed, threat)
     us = (time.perf_counter() - t0) * 1e6
     if status != 0:
         return None
-    side_out, changed = side_out.tolist(), changed.tolist()     # plain ints and bools: no numpy scalar per contact
-    sides_kept = {ob.ident: _SIDE_NAMES[c] for ob, c in zip(obstacles, side_out) if c >= 0}
-    departed = tuple(ob.ident for ob, ch, c in zip(obstacles, changed, side_out)
-                     if ch and sides.get(ob.ident) is not None and _SIDE_NAMES[c] != sides.get(ob.ident))
-    return ConeAvoidance(AvoidanceResult(x, "optimal", False, int(active), us), sides_kept, departed, ())
+    names = _SIDE_NAMES
+    sides_kept, departed = {}, []
+    # plain ints and bools (tolist): no numpy scalar per contact
+    for ident, sd, c, ch in zip(idents, asked_sides, side_out.tolist(), changed.tolist()):
+        if c >= 0:
+            sides_kept[ident] = names[c]
+        if ch and sd is not None and names[c] != sd:
+            departed.append(ident)
+    return ConeAvoidance(AvoidanceResult(x, "optimal", False, active, us), sides_kept, tuple(departed), ())
 
 
 class _Grown:
@@ -538,15 +546,20 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
         if far.any():
             kept = np.flatnonzero(~far).tolist()
             obstacles = [obstacles[i] for i in kept]
+    if backend == "planar" and COMPILED_CONES:
+        # the compiled loop reads the contacts' idents and the stacked arrays only: the grown obstacles (same
+        # idents; the stacked radii are theirs) are built below, where it hands back
+        if stacked is not None and kept is not None:
+            stacked = (stacked[0][kept], stacked[1][kept], stacked[2][kept])   # the rows of the kept, as restacked
+        elif kept is not None:
+            stacked = None
+        fast = _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
+                                     horizon_s, h_s, margin_m, max_speed_mps, stacked)
+        if fast is not None:
+            return fast
     if grow is not None:
         obstacles = [grow(ob, i) for ob, i in zip(obstacles, range(len(obstacles)) if kept is None else kept)]
         everyone = obstacles if kept is None else _Grown(everyone, grow)
-    if backend == "planar" and COMPILED_CONES:
-        fast = _avoid_cones_compiled(U, own_pos_ned_m, own_disc_radius_m, obstacles, sides, radial, departure_cost,
-                                     horizon_s, h_s, margin_m, max_speed_mps,
-                                     stacked if kept is None else None)
-        if fast is not None:
-            return fast
     rows: list[ConeRow] = []
     for ob in obstacles:
         if ob.ident in radial:
