@@ -41,6 +41,7 @@ import os
 import signal
 import socket
 import sys
+import tempfile
 import time
 import tomllib
 import uuid
@@ -255,10 +256,14 @@ def execute(specs: Sequence[RunSpec], on_result: Callable[[dict], None], *, jobs
             on_result(run_one(spec))
         return
     from distributed import Client, LocalCluster, as_completed
-    cluster = None
+    cluster, scratch = None, None
     if address is None:
+        # A scratch folder of our own: in the shared default (/tmp/dask-scratch-space) another Dask
+        # process's clean-up can remove what our workers still use.
+        scratch = tempfile.TemporaryDirectory(prefix="campaign-dask-")
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)   # no fixed port
+                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR,   # no fixed port
+                               local_directory=scratch.name)
     client = Client(address or cluster, timeout="30s")
     token = uuid.uuid4().hex[:8]   # this session's keys: a dead client's leftovers never answer for us
     futures = client.map(run_one, list(specs), key=[f"campaign-{token}-{i}" for i in range(len(specs))],
@@ -272,6 +277,7 @@ def execute(specs: Sequence[RunSpec], on_result: Callable[[dict], None], *, jobs
         client.close()
         if cluster is not None:
             cluster.close()
+            scratch.cleanup()
 
 
 # -- totals -----------------------------------------------------------------------------------
@@ -443,6 +449,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, required=True, help="output directory")
     ap.add_argument("--resume", action="store_true",
                     help="continue the campaign in OUT: skip its finished runs (same arguments, or none)")
+    ap.add_argument("--retry-errors", action="store_true",
+                    help="with --resume: run again the runs whose row names an error (a machine failure)")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                     help="local worker processes (default: all cores; 1: in this process)")
     ap.add_argument("--address", default=None, metavar="ADDR",
@@ -495,6 +503,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         problem = "give DIR_OR_GLOB, --random N, or both (or --resume of an existing OUT)"
     if problem is None and (args.jobs < 1 or args.random < 0):
         problem = "--jobs must be >= 1 and --random >= 0"
+    if problem is None and args.retry_errors and not args.resume:
+        problem = "--retry-errors continues a campaign: it needs --resume"
     if problem is None and (args.ais_warmup < 0.0 or (args.ais_warmup > 0.0 and not args.noise)):
         problem = f"--ais-warmup must be >= 0 s and needs --noise (got {args.ais_warmup:g})"
     if problem is None and args.figures and args.address:
@@ -513,7 +523,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     store = ResultStore(args.out, RUN_FIELDS, ENCOUNTER_FIELDS)
     if problem is None:
         try:
-            store.open(resume=args.resume)
+            store.open(resume=args.resume, retry_errors=args.retry_errors)
         except StoreError as exc:
             problem = str(exc)
     if problem is not None:
@@ -522,8 +532,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     _write_atomic(args.out / SPEC_FILE, json.dumps(_spec_of(args), indent=2) + "\n")
     todo = [s for s in specs if s.run_id not in store.done]
     if args.resume:
+        errors = sum(1 for r in read_rows(store.runs_path) if r["error"])
         print(f"resuming: {len(specs) - len(todo)} of {len(specs)} runs stored"
-              + (f" (repaired: {store.repaired})" if any(store.repaired.values()) else ""), file=sys.stderr)
+              + (f" (repaired: {store.repaired})" if any(store.repaired.values()) else "")
+              + (f"; {errors} of them name an error (--retry-errors runs them again)" if errors else ""),
+              file=sys.stderr)
 
     from tqdm import tqdm
     bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", disable=args.quiet, file=sys.stderr,

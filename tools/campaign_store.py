@@ -9,7 +9,10 @@ A crash (SIGKILL, power loss) can leave at most a torn last line in either file 
 rows of a run whose run row never came. :meth:`ResultStore.open` repairs both before anything
 is appended (cut the torn line; drop encounter rows of uncommitted runs, rewritten through a
 temporary file and ``os.replace``), so every committed run appears exactly once in each file
-and a resumed campaign runs only the uncommitted ones. One campaign at a time: a second
+and a resumed campaign runs only the uncommitted ones. ``retry_errors`` also drops the rows of runs
+that raised (their ``error`` column set; such a run stores no encounter rows), so that they run again:
+for a failure of the machine, not of the run (a worker's scratch directory removed under it, a full
+disk). One campaign at a time: a second
 process on the same folder is refused (``flock`` on OUT/.lock).
 """
 
@@ -53,6 +56,17 @@ def _cut_torn_tail(path: Path) -> int:
     return len(data) - keep
 
 
+def _rewrite(path: Path, fields: Sequence[str], rows: Sequence[Mapping]) -> None:
+    """Replace ``path`` by ``rows`` at once (a temporary file, fsync, ``os.replace``): a crash leaves
+    the old file or the new one, never a mix."""
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "wb") as f:
+        f.write(_header(fields) + _csv_lines(fields, rows))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
 def read_rows(path: Path) -> list[dict[str, str]]:
     """Rows of a store file as strings (complete lines only)."""
     if not path.exists():
@@ -72,14 +86,15 @@ class ResultStore:
         self._lock = None
         self._fds: dict[str, int] = {}
         self.done: set[str] = set()
-        self.repaired = {"torn_bytes": 0, "orphan_encounters": 0}
+        self.repaired = {"torn_bytes": 0, "orphan_encounters": 0, "error_rows": 0}
 
     # -- opening --------------------------------------------------------------------------
     def exists(self) -> bool:
         return self.runs_path.exists()
 
-    def open(self, *, resume: bool) -> "ResultStore":
-        """Lock the folder; create the files, or (``resume``) repair and continue them."""
+    def open(self, *, resume: bool, retry_errors: bool = False) -> "ResultStore":
+        """Lock the folder; create the files, or (``resume``) repair and continue them; with
+        ``retry_errors`` the runs whose row names an error are dropped, to be run again."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._lock = open(self.out_dir / ".lock", "w")
         try:
@@ -102,6 +117,8 @@ class ResultStore:
                 self.close()
                 raise StoreError(f"{path}: columns {header} differ from this version's {list(fields)}; "
                                  f"continue it with the version that wrote it, or choose another --out")
+        if retry_errors:
+            self._drop_error_rows()
         self.done = {r["run_id"] for r in read_rows(self.runs_path)}
         self._drop_orphans()
         for name, path in (("runs", self.runs_path), ("encounters", self.encounters_path)):
@@ -111,15 +128,16 @@ class ResultStore:
     def _drop_orphans(self) -> None:
         rows = read_rows(self.encounters_path)
         keep = [r for r in rows if r["run_id"] in self.done]
-        if len(keep) == len(rows):
-            return
-        tmp = self.encounters_path.with_suffix(".csv.tmp")
-        with open(tmp, "wb") as f:
-            f.write(_header(self.encounter_fields) + _csv_lines(self.encounter_fields, keep))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.encounters_path)
-        self.repaired["orphan_encounters"] += len(rows) - len(keep)
+        if len(keep) < len(rows):
+            _rewrite(self.encounters_path, self.encounter_fields, keep)
+            self.repaired["orphan_encounters"] += len(rows) - len(keep)
+
+    def _drop_error_rows(self) -> None:
+        rows = read_rows(self.runs_path)
+        keep = [r for r in rows if not r.get("error")]
+        if len(keep) < len(rows):
+            _rewrite(self.runs_path, self.run_fields, keep)
+            self.repaired["error_rows"] += len(rows) - len(keep)
 
     # -- appending ------------------------------------------------------------------------
     def append(self, row: Mapping, encounters: Sequence[Mapping]) -> None:

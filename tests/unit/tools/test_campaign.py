@@ -122,13 +122,28 @@ def test_that_a_torn_line_and_the_encounters_of_an_uncommitted_run_are_dropped_o
         store.open(resume=False)
     with ResultStore(tmp_path, FIELDS, EFIELDS).open(resume=True) as s:
         assert s.done == {"a", "b"}
-        assert s.repaired == {"torn_bytes": 2, "orphan_encounters": 2}
+        assert s.repaired == {"torn_bytes": 2, "orphan_encounters": 2, "error_rows": 0}
         s.append({"run_id": "c", "x": 3}, [{"contact": "c9"}])
         with pytest.raises(StoreError, match="stored already"):
             s.append({"run_id": "a", "x": 1}, [])
     assert [r["run_id"] for r in read_rows(tmp_path / "runs.csv")] == ["a", "b", "c"]
     assert [(r["run_id"], r["contact"]) for r in read_rows(tmp_path / "encounters.csv")] == \
         [("a", "c1"), ("a", "c2"), ("b", "c1"), ("c", "c9")]
+
+
+def test_that_rows_naming_an_error_are_dropped_only_when_asked(tmp_path):
+    fields = ("run_id", "error")
+    with ResultStore(tmp_path, fields, EFIELDS).open(resume=False) as s:
+        s.append({"run_id": "a", "error": ""}, [{"contact": "c1"}])
+        s.append({"run_id": "b", "error": "FileNotFoundError: [Errno 2] No such file or directory"}, [])
+        s.append({"run_id": "c", "error": ""}, [])
+    with ResultStore(tmp_path, fields, EFIELDS).open(resume=True) as s:
+        assert s.done == {"a", "b", "c"} and s.repaired["error_rows"] == 0
+    with ResultStore(tmp_path, fields, EFIELDS).open(resume=True, retry_errors=True) as s:
+        assert s.done == {"a", "c"} and s.repaired["error_rows"] == 1
+        s.append({"run_id": "b", "error": ""}, [{"contact": "c2"}])
+    assert [(r["run_id"], r["error"]) for r in read_rows(tmp_path / "runs.csv")] == [("a", ""), ("c", ""), ("b", "")]
+    assert [(r["run_id"], r["contact"]) for r in read_rows(tmp_path / "encounters.csv")] == [("a", "c1"), ("b", "c2")]
 
 
 def test_that_a_second_writer_and_other_columns_are_refused(tmp_path):
@@ -198,11 +213,38 @@ def test_that_an_interrupted_campaign_resumes_to_the_rows_of_an_uninterrupted_on
     assert cut["runs"] == whole["runs"] == 5 and cut["min_separation_m"] == whole["min_separation_m"]
 
 
+def test_that_runs_that_raised_run_again_with_retry_errors_and_only_then(tmp_path, monkeypatch, capsys):
+    scen = write_tiny(tmp_path / "sc", 3)
+    assert campaign.main([str(scen), "--out", str(tmp_path / "whole"), "--jobs", "1", "--quiet"]) == 0
+    real = run_scenario.run
+
+    def machine_failure_on_t1(scenario, *args, **kw):   # as a worker's scratch directory removed under it
+        if scenario.name == "t1":
+            raise FileNotFoundError(2, "No such file or directory")
+        return real(scenario, *args, **kw)
+
+    monkeypatch.setattr(run_scenario, "run", machine_failure_on_t1)
+    cut = tmp_path / "cut"
+    assert campaign.main([str(scen), "--out", str(cut), "--jobs", "1", "--quiet"]) == 1
+    assert [r["error"] for r in read_rows(cut / "runs.csv")] == ["", "FileNotFoundError: [Errno 2] No such file or directory", ""]
+    monkeypatch.setattr(run_scenario, "run", real)
+    capsys.readouterr()
+    assert campaign.main(["--out", str(cut), "--resume", "--jobs", "1", "--quiet"]) == 1   # kept: nothing re-run
+    assert "1 of them name an error (--retry-errors" in capsys.readouterr().err
+    assert campaign.main(["--out", str(cut), "--resume", "--retry-errors", "--jobs", "1", "--quiet"]) == 0
+    rows = read_rows(cut / "runs.csv")
+    assert [r["run_id"] for r in rows] == ["t0", "t2", "t1"]          # every run exactly once, t1 run again
+    by_id = lambda rs: sorted(stable(rs), key=lambda r: (r["run_id"], r.get("contact", "")))
+    for name in ("runs.csv", "encounters.csv"):
+        assert by_id(read_rows(cut / name)) == by_id(read_rows(tmp_path / "whole" / name))
+
+
 @pytest.mark.parametrize("argv", [["no/such/dir/*.toml"], [], ["config/scenarios/head_on.toml", "--jobs", "0"],
                                   ["config/scenarios/head_on.toml", "--set", "guidance.no_such_key=1"],
                                   ["config/scenarios/head_on.toml", "--set", "guidance.d_cr_m=-3"],
                                   ["--resume"], ["config/scenarios/head_on.toml", "--ais-warmup", "30"],
-                                  ["config/scenarios/head_on.toml", "--noise", "--ais-warmup", "-1"]])
+                                  ["config/scenarios/head_on.toml", "--noise", "--ais-warmup", "-1"],
+                                  ["config/scenarios/head_on.toml", "--retry-errors"]])
 def test_that_bad_input_exits_2(tmp_path, argv):
     assert campaign.main([*argv, "--out", str(tmp_path), "--quiet"]) == 2
     assert not (tmp_path / "runs.csv").exists()
