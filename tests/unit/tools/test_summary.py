@@ -12,7 +12,7 @@ from companion.config import CONFIG_DIR, ConfigError
 from companion.scenario import load_scenario
 from companion.settings import load_settings
 from tools import run_scenario, sitl
-from tools.summary import passed
+from tools.summary import PilotFigures, passed, summarize
 
 CASE1 = load_scenario(CONFIG_DIR / "scenarios" / "paper_case1.toml")
 SETTINGS = load_settings()
@@ -102,3 +102,33 @@ def test_that_the_pass_criterion_fails_on_each_of_its_conditions(case1):
     first = next(n for n, v in ok["vessels"].items() if v["controlled"])
     assert not passed({**ok, "vessels": {**ok["vessels"], first: {**ok["vessels"][first], "arrived": False}}})
     assert np.isfinite(ok["min_separation_m"])
+    # Eq. 8 asks Delta >= 0: discs that touch (and a disc touching a zone) pass; a grounding fails.
+    assert passed({**ok, "min_separation_m": 0.0}) and passed({**ok, "min_zone_clearance_m": 0.0})
+    assert not passed({**ok, "min_zone_clearance_m": -0.01}) and not passed({**ok, "groundings": 1})
+
+
+def test_that_the_figures_of_a_hand_made_run_are_the_hand_numbers():
+    """Three steps of Case 1's vessels (discs 3.5 m, hulls 2.0 m) placed by hand; craft3 (traffic) stays at (3, 7)."""
+    from tools.run_scenario import RunResult
+    eta = {"craft1": [[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [3.0, 4.0, 0.0]],       # 3-4-5, then still: 5 m
+           "craft2": [[3.0, 11.0, 0.0], [3.0, 15.0, 0.0], [6.0, 4.0, 0.0]],     # 4 m, then hypot(3, 11)
+           "craft3": [[3.0, 7.0, 0.0]] * 3}
+    res = RunResult(CASE1, SETTINGS, [0.0, 1.0, 2.0], {n: [np.array(e) for e in v] for n, v in eta.items()},
+                    {n: [np.zeros(2)] * 3 for n in eta}, wall_s=4.0)
+    pilots = {"craft1": PilotFigures(qp_us=[1.0, 2.0, 3.0], qp_fallbacks=1, alloc_us=[10.0, 30.0], alloc_calls=7),
+              "craft2": PilotFigures(qp_us=[4.0], qp_solves=10, alloc_us=[20.0])}
+    s = summarize(res, pilots, shared_qp=[(5.0, True), (6.0, False)])
+    assert s["sim_time_s"] == 2.0 and s["realtime_factor"] == 2.0 / 4.0
+    assert s["vessels"]["craft1"]["path_length_m"] == pytest.approx(5.0)
+    assert s["vessels"]["craft2"]["path_length_m"] == pytest.approx(4.0 + np.hypot(3.0, 11.0))
+    assert s["vessels"]["craft3"] == {"controlled": False, "path_length_m": 0.0}
+    # craft1 is 3 m from craft2 (t = 2) and from craft3 (t = 1, 2): Delta = 3 - 7, hull gap 3 - 4. craft2 and
+    # craft3 are 4 m apart at t = 0: hulls touching (gap 0), which is no collision.
+    assert s["min_separation_m"] == pytest.approx(-4.0) and s["min_hull_gap_m"] == pytest.approx(-1.0)
+    assert res.separations(hull=True)[("craft2", "craft3")][0] == 0.0
+    assert s["collisions"] == 2
+    # QP samples 1..6 us (np.percentile, linear): median 3.5, p99 1 + 0.99 * 5; solves 3 + 10 (counted) + 2 shared.
+    assert s["qp"]["solves"] == 15 and s["qp"]["fallbacks"] == 1 + 0 + 1
+    assert s["qp"]["median_us"] == pytest.approx(3.5) and s["qp"]["p99_us"] == pytest.approx(5.95)
+    assert s["allocation"] == {"calls": 7 + 1, "median_us": pytest.approx(20.0), "p99_us": pytest.approx(29.8)}
+    assert summarize(RunResult(CASE1, SETTINGS, res.t_s, res.eta, res.vel_ned), {})["realtime_factor"] == 0.0
