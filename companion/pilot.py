@@ -8,6 +8,7 @@ MAVLink node (companion/node/). Nothing here knows where its inputs came from.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
@@ -55,9 +56,9 @@ class PilotParams:
         vessel never slows for a corner (and never reports "arrived" at one)."""
         return max(self.disc_radius_m, self.cruise_speed_mps * self.settings.guidance.slowdown_time_s)
 
-    @property
+    @functools.cached_property
     def band_time_s(self) -> float:
-        """Edge of the time band (trigger "risk"): hull escape time + risk_lead_s."""
+        """Edge of the time band (trigger "risk"): hull escape time + risk_lead_s (asked 3-4 times a step: kept)."""
         return self.envelope.escape_time_s + self.settings.guidance.risk_lead_s
 
     @classmethod
@@ -370,10 +371,10 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
     g = params.settings.guidance
     mask = plan.faster if plan.faster is not None else _faster_mask(
         g, plan.obstacles, np.array([ob.vel_ned_mps for ob in plan.obstacles]).reshape(-1, 2), memory.escape_fast)
+    if not any(mask):   # (most steps: no contact faster than our top speed)
+        return cone, rules, unavoidable, None, frozenset()
     fast = [ob for ob, f in zip(plan.obstacles, mask) if f]
     fast_ids = frozenset(ob.ident for ob in fast)
-    if not fast:
-        return cone, rules, unavoidable, None, fast_ids
     env = escape_envelope(params)
     horizon = ESCAPE_HORIZON_BANDS * params.band_time_s
     heading = float(eta[2])

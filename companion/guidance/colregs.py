@@ -511,7 +511,8 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
         return desired.copy()
     own_pos = np.asarray(own_pos_ned_m, float)
     if stacked is not None and COMPILED_MANOEUVRE:
-        codes = [_MANOEUVRE_CODE.get(roles.get(ob.ident, "none"), 0) for ob in obstacles]
+        code, role_of = _MANOEUVRE_CODE.get, roles.get
+        codes = [code(role_of(ob.ident, "none"), 0) for ob in obstacles]
         if not any(codes):
             return desired.copy()
         lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
