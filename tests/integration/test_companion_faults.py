@@ -18,6 +18,7 @@ import companion.link  # noqa: F401
 from pymavlink.dialects.v20 import all as mavlink
 
 from companion import geodesy
+from tests.polling import wait_for
 from tools.companion_bench import FakeAutopilot
 from tools.sitl import free_port, spawn, stop_all
 
@@ -36,15 +37,6 @@ loop.pilot_step = flaky
 from companion.__main__ import main
 sys.exit(main(sys.argv[1:]))
 """
-
-
-def wait_for(cond, timeout_s: float, poll_s: float = 0.05) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return bool(cond())
 
 
 def start_companion(tmp_path: Path, port: int, *, inject: str | None = None, guided_always: bool = True,

@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import all as mavlink
 
 from companion import geodesy
 from companion.config import CONFIG_DIR, REPO_ROOT
+from tests.polling import wait_for
 from tools.companion_bench import FakeAutopilot
 from tools.sitl import free_base_port, sim_command, spawn, stop_all, wait_listening
 
@@ -119,16 +120,6 @@ def test_that_the_companion_stops_commanding_while_the_simulator_is_silent_and_r
         proxy.stop.set()
     finally:
         stop_all(procs)
-
-
-def wait_for(cond, timeout_s: float, poll_s: float = 0.05) -> bool:
-    """Poll ``cond()`` until it holds or ``timeout_s`` (wall) passes; its last value."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(poll_s)
-    return bool(cond())
 
 
 def unknown_frame(msgid: int, payload: bytes, sysid: int = 1) -> bytes:

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import all as mavlink
 
 from companion.config import CONFIG_DIR
 from companion.link.signing import load_key, timestamp_now
+from tests.polling import wait_for
 from tools.sitl import free_base_port, sim_command, spawn, stop_all, wait_listening
 
 pytestmark = pytest.mark.integration
@@ -59,15 +60,6 @@ class Client:
         return [m for m in self.listen(3.0) if m.get_type() == "COMMAND_ACK" and m.command == cmd]
 
 
-def wait_for(cond, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return bool(cond())
-
-
 def test_that_a_signed_companion_drives_a_signed_sim_bridge_and_unsigned_or_wrongly_signed_clients_are_ignored(
         tmp_path):
     key_file, wrong_file = tmp_path / "signing.key", tmp_path / "wrong.key"
@@ -87,7 +79,7 @@ def test_that_a_signed_companion_drives_a_signed_sim_bridge_and_unsigned_or_wron
                       "--guided-always", "--arm", "--signing-key", str(key_file), "--stats", str(stats),
                       "--name", "craft1"], log)
         procs.insert(0, comp)
-        assert wait_for(lambda: log.exists() and f"-> {GUIDED}" in log.read_text(), 90.0), \
+        assert wait_for(lambda: log.exists() and f"-> {GUIDED}" in log.read_text(), 90.0, poll_s=0.1), \
             "the signed companion's mode change was not taken"
         unsigned, wrong_key, right_key = Client(base, None), Client(base, wrong), Client(base, key)
         cap = mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES

@@ -41,10 +41,12 @@ def test_that_each_backend_meets_the_kkt_conditions_on_random_qps(backend):
 
 
 def test_that_the_backends_agree_with_each_other():
+    assert len(BACKENDS) == 4      # planar, daqp, quadprog, proxsuite: every one compared with the first
     for _ in range(40):
         H, g, A, lo, hi = random_feasible_qp(2, 20)
         xs = [solve_qp(H, g, A, lo, hi, backend=b).x for b in BACKENDS]
-        assert np.allclose(xs[0], xs[1], atol=1e-6) and np.allclose(xs[0], xs[2], atol=1e-5)
+        for b, x in zip(BACKENDS[1:], xs[1:]):
+            assert np.allclose(xs[0], x, atol=1e-6 if b == "daqp" else 1e-5), b
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
