@@ -41,6 +41,30 @@ def test_that_time_goes_to_the_mode_that_was_in_force_and_extremes_are_kept():
     assert d["qp_solves"] == 2 and d["alloc_calls"] == 4 and d["qp"]["median"] == 8.5 and d["qp"]["max"] == 9.0
 
 
+def test_that_arrival_is_the_first_arrived_step_and_nothing_else():
+    st = NodeStats()
+    st.record_step(step("free"), "free", 1.0)
+    st.record_step(step("colregs"), "free", 2.0)
+    d = st.to_dict()
+    assert d["arrived"] is False and d["arrival_time_s"] is None      # under way: not arrived
+    st.record_step(step("arrived"), "colregs", 4.0)
+    st.record_step(step("arrived"), "arrived", 4.5)
+    st.record_step(step("free"), "arrived", 5.0)                        # a new goal, then there again
+    st.record_step(step("arrived"), "free", 6.0)
+    d = st.to_dict()
+    assert d["arrived"] is True and d["arrival_time_s"] == 4.0
+    assert d["time_arrived_s"] == pytest.approx(1.0) and d["time_in_mode_s"]["free"] == pytest.approx(1.0 + 1.0)
+
+
+def test_that_stats_of_no_step_are_zeros_and_nones():
+    d = NodeStats().to_dict()
+    assert d["max_abs_tau"] == [0.0, 0.0, 0.0] and d["max_abs_force_n"] == 0.0 == d["max_abs_azimuth_deg"]
+    assert d["max_allocation_residual"] == 0.0 and d["qp_fallbacks"] == 0 and d["qp_solves"] == 0
+    assert d["arrived"] is False and d["first_control_s"] is None and d["min_separation_seen_m"] is None
+    assert d["cycle_us"] == {"n": 0, "median": 0.0, "p99": 0.0, "mean": 0.0, "max": 0.0}
+    assert sum(d["time_in_mode_s"].values()) == 0.0
+
+
 def test_that_counters_add_up_and_come_out_sorted():
     st = NodeStats()
     st.count("z")
