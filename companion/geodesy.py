@@ -22,7 +22,8 @@ class Home(NamedTuple):
     alt_m: float = 0.0
 
 
-# The ArduPilot SITL default home (CMAC, Canberra) used by the fixtures' captures; water at 0 m.
+# The home of the fixtures' captures (SITL run with --home -35.2950,149.1250, near Canberra; not SITL's
+# default CMAC at -35.363261, 149.165230); water at 0 m.
 DEFAULT_HOME = Home(-35.2950, 149.1250, 0.0)
 
 

@@ -56,3 +56,6 @@ def test_that_port_numbers_are_checked():
     check_port(65535, "--port")
     with pytest.raises(BadInput, match="70000: expected a port number"):
         check_port(70000, "--port")
+    for just_out in (65536, -1):      # a port is 16 bits: 0-65535
+        with pytest.raises(BadInput, match=f"--port {just_out}: expected a port number in 0-65535"):
+            check_port(just_out, "--port")

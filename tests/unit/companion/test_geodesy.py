@@ -42,6 +42,19 @@ def test_arrays_give_arrays_of_the_same_shape_and_values_as_scalars():
     assert isinstance(ned_to_geodetic(1.0, 2.0)[0], float)
 
 
+def test_that_geodetic_to_ned_of_arrays_is_the_scalar_answer_point_by_point():
+    """The array path (fence rings, chart polygons) against the scalar one, itself pymap3d's to the bit, and
+    against the round trip from known offsets; away from the default home, with an altitude."""
+    home = Home(59.9, 10.7, 12.5)
+    north, east = np.array([0.0, 250.0, -1200.0, 40.0]), np.array([0.0, -80.0, 900.0, 3000.0])
+    lat, lon = ned_to_geodetic(north, east, home)
+    n, e = geodetic_to_ned(lat, lon, home)
+    assert n.shape == e.shape == (4,)
+    for i in range(4):
+        assert (n[i], e[i]) == pytest.approx(geodetic_to_ned(float(lat[i]), float(lon[i]), home), abs=1e-9)
+    assert np.allclose(n, north, atol=2e-3) and np.allclose(e, east, atol=2e-3)   # surface vs tangent plane
+
+
 def test_the_home_is_the_origin():
     assert ned_to_geodetic(0.0, 0.0) == pytest.approx((DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg), abs=1e-12)
     assert geodetic_to_ned(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg) == pytest.approx((0.0, 0.0), abs=1e-9)
