@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.tiny_campaign import tiny
+
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
@@ -22,29 +24,6 @@ PORTS = range(24100, 24400, 3)   # the campaign helper's block: scheduler, worke
 N_FILES = 10
 N_RANDOM = 2
 TIMEOUT_S = 90.0
-
-
-def tiny_scenario(i: int) -> str:
-    """Own ship runs 14-23 m north; a slow drifter passes 9 m abeam, inside the 11.5 m COLREGs band
-    (d_CR + hysteresis of config/companion.toml), so every run has exactly one encounter."""
-    return f"""name = "tiny{i:02d}"
-duration_s = 120.0
-[[vessel]]
-name = "own"
-position_m = [0.0, 0.0]
-heading_deg = 0.0
-target_m = [{14.0 + i:.1f}, 0.0]
-disc_radius_m = 1.0
-hull_radius_m = 0.5
-[[vessel]]
-name = "drifter"
-controlled = false
-position_m = [12.0, 9.0]
-heading_deg = 180.0
-speed_mps = 0.05
-disc_radius_m = 1.0
-hull_radius_m = 0.5
-"""
 
 
 def free_ports() -> tuple[int, int, int]:
@@ -127,7 +106,7 @@ def test_that_a_cluster_campaign_killed_twice_and_resumed_stores_every_run_exact
     scen = tmp_path / "scenarios"
     scen.mkdir()
     for i in range(N_FILES):
-        (scen / f"tiny{i:02d}.toml").write_text(tiny_scenario(i))
+        (scen / f"tiny{i:02d}.toml").write_text(tiny(f"tiny{i:02d}", 14.0 + i, 120.0))   # own runs 14-23 m
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "tools.campaign", str(scen), "--random", str(N_RANDOM), "--family", "fast",
             "--seed", "3", "--out", str(out), "--address", address, "--quiet"]
@@ -166,8 +145,8 @@ def test_that_a_cluster_campaign_killed_twice_and_resumed_stores_every_run_exact
     assert max(encounters.values()) == 1                                   # no encounter counted twice
     for i in range(N_FILES):
         assert encounters[(f"tiny{i:02d}", "own", "drifter")] == 1
-    tiny = [r for r in stored if r["run_id"].startswith("tiny")]
-    assert all(r["passed"] == "True" and r["arrived"] == "1" for r in tiny)
+    tiny_rows = [r for r in stored if r["run_id"].startswith("tiny")]
+    assert all(r["passed"] == "True" and r["arrived"] == "1" for r in tiny_rows)
     for i in range(N_RANDOM):   # built on the worker from (seed, index); its file is here for re-running
         assert (out / "scenarios" / f"fast-3-{i:05d}.toml").exists()
     assert third.returncode == (0 if all(r["passed"] == "True" for r in stored) else 1)

@@ -98,3 +98,57 @@ def test_that_zone_obstacles_give_eq9_the_edge_half_plane():
     north = min(inside, key=lambda o: o.pos_ned_m[0] if o.pos_ned_m[1] == 5.0 else 1e9)
     # Inside the land by 1 m: eq. 8 separation -1 - R, and the normal points out, north.
     assert np.hypot(*(np.array([9.0, 5.0]) - north.pos_ned_m)) - 1.0 - north.disc_radius_m == pytest.approx(-2.0)
+
+
+def _in_closed_boxes(p, boxes):
+    return any(n0 - 1e-9 <= p[0] <= n1 + 1e-9 and e0 - 1e-9 <= p[1] <= e1 + 1e-9 for n0, n1, e0, e1 in boxes)
+
+
+def _in_closed_triangle(p, tri):
+    (a, b, c), p = np.asarray(tri, float), np.asarray(p, float)
+    m = np.column_stack([b - a, c - a])
+    s, t = np.linalg.solve(m, p - a)
+    return bool(s >= -1e-9 and t >= -1e-9 and s + t <= 1.0 + 1e-9)
+
+
+def test_that_containment_and_the_clearance_sign_agree_with_an_independent_rule_on_a_grid_through_the_vertices():
+    """The U as the union of its three closed rectangles (spine e 0-5, arms n 0-5 and 15-20), and a slanted
+    triangle by barycentric coordinates: on a 0.5 m grid that runs through every vertex's north and east (the
+    ray-casting's ties) and over the edges (the boundary counts as inside). The clearance of an exclusion is
+    negative exactly where the point is inside and off the boundary."""
+    bay = polygon_zone("exclusion", [[0, 0], [20, 0], [20, 20], [15, 20], [15, 5], [5, 5], [5, 20], [0, 20]])
+    boxes = [(0, 20, 0, 5), (0, 5, 0, 20), (15, 20, 0, 20)]
+    tri_v = [[0.0, 0.0], [10.0, 2.0], [3.0, 9.0]]
+    tri = polygon_zone("exclusion", tri_v)
+    grid = np.arange(-2.0, 22.5, 0.5)
+    inside_seen = 0
+    for n in grid:
+        for e in grid:
+            p = np.array([n, e])
+            for zone, truth in ((bay, _in_closed_boxes(p, boxes)), (tri, _in_closed_triangle(p, tri_v))):
+                assert contains(zone, p) is truth, (zone.vertices_ned_m.tolist(), p)
+                c = clearance_m(zone, p)
+                assert (c < -1e-9) == (truth and abs(c) > 1e-9), (p, c)
+                inside_seen += truth
+    assert inside_seen > 800
+    assert clearance_m(bay, np.array([2.0, 5.0])) == pytest.approx(-2.0)    # in the land, at a vertex's east
+
+
+def test_that_the_boundary_of_a_circle_is_inside_and_its_rows_point_to_the_free_side():
+    ex, inc = circle_zone("exclusion", [1.0, -2.0], 2.0), circle_zone("inclusion", [1.0, -2.0], 10.0)
+    assert contains(ex, np.array([1.0, 0.0])) and not contains(ex, np.array([1.0, 1e-6]))
+    # own disc R = 1 at centre + (3, 4): 5 m off; exclusion: free side outward, clearance 3; inclusion: inward, 5
+    A, lo, c = zone_rows([ex, inc], np.array([4.0, 2.0]), 1.0, h_s=6.0, margin_m=0.3, range_m=100.0)
+    assert np.allclose(A, [[0.6, 0.8], [-0.6, -0.8]]) and c.tolist() == pytest.approx([3.0, 5.0])
+    assert lo.tolist() == pytest.approx([(0.3 - (3.0 - 1.0)) / 6.0, (0.3 - (5.0 - 1.0)) / 6.0])
+
+
+@pytest.mark.parametrize("vertices", [SQUARE, SQUARE[::-1]], ids=["north-east-turning", "reversed"])
+def test_that_a_point_on_an_edge_gets_that_edges_unit_normal_to_the_free_side(vertices):
+    """On the north edge (n = 10) of the square, either orientation: the edge's own row has c = 0 and the
+    unit normal north for an exclusion (out of the land), south for an inclusion (into the area)."""
+    for kind, normal in (("exclusion", [1.0, 0.0]), ("inclusion", [-1.0, 0.0])):
+        A, lo, c = zone_rows([polygon_zone(kind, vertices)], np.array([10.0, 5.0]), 1.0, h_s=6.0, margin_m=0.0,
+                             range_m=100.0)
+        i = int(np.argmin(np.abs(c)))
+        assert c[i] == 0.0 and A[i].tolist() == pytest.approx(normal) and lo[i] == pytest.approx(1.0 / 6.0)

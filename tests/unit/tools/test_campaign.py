@@ -12,32 +12,11 @@ from scipy.stats import binom
 
 from companion.scenario import load_scenario
 from companion.settings import load_settings
+from tests.tiny_campaign import tiny
 from tools import campaign, campaign_random, run_scenario
 from tools.campaign_store import ResultStore, StoreError, read_rows
 
 OWN_TOP_SPEED_MPS = 0.55   # config/companion.toml guidance.max_speed_mps
-
-
-def tiny(name: str, target_north_m: float = 10.0, duration_s: float = 60.0) -> str:
-    """Own ship runs north to its target; a drifter 9 m abeam is one encounter (inside d_CR + hysteresis)."""
-    return f"""name = "{name}"
-duration_s = {duration_s}
-[[vessel]]
-name = "own"
-position_m = [0.0, 0.0]
-heading_deg = 0.0
-target_m = [{target_north_m}, 0.0]
-disc_radius_m = 1.0
-hull_radius_m = 0.5
-[[vessel]]
-name = "drifter"
-controlled = false
-position_m = [12.0, 9.0]
-heading_deg = 180.0
-speed_mps = 0.05
-disc_radius_m = 1.0
-hull_radius_m = 0.5
-"""
 
 
 def write_tiny(folder: Path, n: int, **kw) -> Path:

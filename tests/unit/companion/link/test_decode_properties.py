@@ -126,22 +126,44 @@ def test_that_a_mission_item_is_a_global_position_or_rejected(seq, frame, comman
     assert -90.0 <= item.lat_deg <= 90.0 and -180.0 <= item.lon_deg <= 180.0 and item.seq == seq
 
 
+DECODERS = {"GLOBAL_POSITION_INT": lambda m: decode.decode_global_position(m, LINK),
+            "ATTITUDE": decode.decode_attitude,
+            "LOCAL_POSITION_NED": lambda m: decode.decode_local_position(m, LINK),
+            "AIS_VESSEL": lambda m: decode.decode_ais_vessel(m, LINK)}
+
+
+def frame(name: str, payload: bytes) -> bytes:
+    """A MAVLink 2 frame of message ``name`` carrying ``payload`` as its (possibly trimmed) payload, with the
+    CRC its crc_extra gives: any bit pattern of the fields, as a peer or a fault on the wire could send them."""
+    from pymavlink.generator.mavcrc import x25crc
+    cls = getattr(mavlink, f"MAVLink_{name.lower()}_message")
+    header = bytes([0xFD, len(payload), 0, 0, 7, 1, 1, cls.id & 0xFF, (cls.id >> 8) & 0xFF, cls.id >> 16])
+    crc = x25crc(header[1:] + payload)
+    crc.accumulate(bytes([cls.crc_extra]))
+    return header + payload + bytes([crc.crc & 0xFF, crc.crc >> 8])
+
+
 @FAST
-@given(data=st.binary(min_size=0, max_size=600))
-def test_that_random_bytes_never_escape_the_parser_as_anything_but_messages_or_bad_data(data):
-    # What the link does with garbage: pymavlink's robust parser yields messages or BAD_DATA; every message
-    # it yields must then decode or be rejected.
+@given(data=st.binary(min_size=0, max_size=600), name=st.sampled_from(sorted(DECODERS)),
+       payload=st.binary(min_size=1, max_size=58))
+def test_that_random_bytes_and_random_payloads_come_out_as_bad_data_or_messages_that_decode_or_are_rejected(
+        data, name, payload):
+    # What the link does with garbage: pymavlink's robust parser yields messages or BAD_DATA (an exception it
+    # raises the link counts as bad data: companion/link/connection.py). Random bytes almost never hold a frame
+    # with a valid CRC (none of the four types in 20 000 buffers of up to 600 bytes), so a frame of each decoded
+    # type with random payload bytes (trimmed payloads are zero-filled by the parser) follows the garbage on a
+    # parser of its own: it must come out as that message, and decode or be rejected.
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     try:
         msgs = parser.parse_buffer(data) or []
     except Exception:   # noqa: BLE001 - counted as bad data by the link (companion/link/connection.py)
-        return
-    for m in msgs:
-        t = m.get_type()
-        fn = {"GLOBAL_POSITION_INT": lambda m: decode.decode_global_position(m, LINK),
-              "ATTITUDE": decode.decode_attitude,
-              "LOCAL_POSITION_NED": lambda m: decode.decode_local_position(m, LINK),
-              "AIS_VESSEL": lambda m: decode.decode_ais_vessel(m, LINK)}.get(t)
+        msgs = []
+    fresh = mavlink.MAVLink(None)
+    fresh.robust_parsing = True
+    [m] = fresh.parse_buffer(frame(name, payload[:getattr(mavlink, f"MAVLink_{name.lower()}_message").unpacker.size]))
+    assert m.get_type() == name
+    for m in [*msgs, m]:
+        fn = DECODERS.get(m.get_type())
         if fn is not None:
             decoded_or_rejected(fn, m)
