@@ -186,8 +186,8 @@ def test_that_no_safe_velocity_is_reported_with_the_largest_cpa():
 
 
 def test_that_growing_discs_on_demand_gives_the_answer_of_the_grown_obstacles_list():
-    """avoid_cones(obstacles, grow=...) with the grown radii stacked == avoid_cones on the list of grown obstacles,
-    field for field (the solve time aside), from 2 to 60 contacts (the redundant screen from 12 on), with zones
+    """avoid_cones(obstacles, grow=...) with the grown radii stacked == avoid_cones on the list of grown obstacles
+    (given those arrays, and stacking them itself), field for field (the solve time aside), from 2 to 60 contacts (the redundant screen from 12 on), with zones
     (not grown), some contacts not grown, the rules' sides and radial rows, crowded scenes down to the max-CPA
     fallback; and grow is called for fewer obstacles than there are where the screen leaves contacts out."""
     from companion.pilot import stack_obstacles
@@ -221,11 +221,14 @@ def test_that_growing_discs_on_demand_gives_the_answer_of_the_grown_obstacles_li
                   radial=frozenset(f"mmsi:{i}" for i in range(1, k, 7)), horizon_s=25.0, h_s=h_s, margin_m=0.5,
                   max_speed_mps=0.5, backend="planar")
         want = avoid_cones(U, np.zeros(2), 3.5, grown, stacked=stacked, **kw)
+        # and without the caller's arrays: avoid_cones stacks the grown list itself (the kept contacts' rows too)
+        alone = avoid_cones(U, np.zeros(2), 3.5, grown, **kw)
         got = avoid_cones(U, np.zeros(2), 3.5, obs, stacked=stacked, grow=grow, **kw)
-        for f in ("status", "fallback", "active_constraints", "violation_m", "shore_first"):
-            assert getattr(got.result, f) == getattr(want.result, f), (trial, f)
-        assert got.result.vel_ned_mps.tobytes() == want.result.vel_ned_mps.tobytes()
-        assert (got.sides, got.departed, got.unavoidable) == (want.sides, want.departed, want.unavoidable)
+        for ref in (want, alone):
+            for f in ("status", "fallback", "active_constraints", "violation_m", "shore_first"):
+                assert getattr(got.result, f) == getattr(ref.result, f), (trial, f)
+            assert got.result.vel_ned_mps.tobytes() == ref.result.vel_ned_mps.tobytes()
+            assert (got.sides, got.departed, got.unavoidable) == (ref.sides, ref.departed, ref.unavoidable)
         fallbacks += want.result.fallback
         saved += len(set(calls)) < k
     assert fallbacks > 5 and saved > 50
