@@ -4,8 +4,8 @@ from __future__ import annotations
 
 
 def tiny(name: str, target_north_m: float = 10.0, duration_s: float = 60.0) -> str:
-    """Own ship runs north to its target; a slow drifter passes 9 m abeam, inside the 11.5 m COLREGs band
-    (d_CR + hysteresis of config/companion.toml), so every run has exactly one encounter."""
+    """Own ship runs north to its target; a slow drifter passes 9 m abeam, inside the 10.5 m COLREGs band
+    (d_CR + hysteresis of config/companion.toml, of disc separation: 9 m - 1 m - 1 m = 7 m), so every run has exactly one encounter."""
     return f"""name = "{name}"
 duration_s = {duration_s}
 [[vessel]]

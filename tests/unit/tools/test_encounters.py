@@ -99,7 +99,7 @@ def test_that_the_course_change_is_measured_from_the_manoeuvre_start_and_signed_
     e = encounter(t, own[0], own[1], other[0], 7.0, modes, ["give_way"] * n, [False] * n)
     assert e["manoeuvre_start_s"] == pytest.approx(15.0)
     assert e["max_course_change_deg"] == pytest.approx(40.0)
-    assert e["passed"] is False and e["compliant"] is None
+    assert e["passed"] is False and e["compliant"] is None and e["rule_8"] is None   # not passed: not judged
     port = (np.column_stack([pos * [1, -1], -course]), vel * [1, -1])
     e = encounter(t, port[0], port[1], other[0] * [1, -1, 1], 7.0, modes, ["give_way"] * n, [False] * n)
     assert e["max_course_change_deg"] == pytest.approx(-40.0)
@@ -182,3 +182,36 @@ def test_that_an_undisturbed_run_has_route_ratio_one_and_no_delay():
     assert m["path_ratio"] == pytest.approx(1.0, abs=0.02)
     assert abs(m["delay_s"]) < 2.0
     assert m["max_course_change_deg"] < 2.0
+
+
+def test_that_the_side_and_astern_come_from_own_position_and_heading_not_the_origin():
+    # own at (0, 10) heading north, the other at (0, 5): west of her, port (the offset is other - own)
+    assert passing_side(np.array([0.0, 10.0, 0.0]), np.array([0.0, 5.0])) == "port"
+    east = np.array([0.0, 0.0, math.pi / 2])            # heading east: north of her is port, south starboard
+    assert passing_side(east, np.array([5.0, 0.0])) == "port" and passing_side(east, np.array([-5.0, 0.0])) == "starboard"
+    # 2 m south of a ship heading north from (10, 0), 30 m to the east of her: still abaft her beam
+    assert own_astern(np.array([8.0, 30.0]), np.array([10.0, 0.0, 0.0])) is True
+
+
+def test_that_overtaking_is_compliant_while_the_discs_stay_apart_touching_included():
+    from tools.encounters import compliant
+    kw = {"passed": True, "side": "starboard", "astern": False}
+    assert compliant("overtaking", min_separation_m=0.0, **kw) is True     # eq. 8: Delta >= 0
+    assert compliant("overtaking", min_separation_m=-0.01, **kw) is False
+    assert compliant("overtaking", min_separation_m=1.0, passed=False, side="port", astern=False) is None
+    assert compliant("stand_on", min_separation_m=-5.0, **kw) is None
+
+
+def test_that_an_encounter_is_a_contact_within_the_band_or_one_given_a_role():
+    # band = d_CR + hysteresis = 10.5 m of disc separation (discs 3.5 + 3.5): a ship passing 17 m abeam
+    # (least separation 10.0 m) is an encounter, one 18 m abeam (11.0 m) is not, a far one with a role is.
+    g = SETTINGS.guidance
+    assert g.d_cr_m + g.hysteresis_m == 10.5
+    n = 200
+    own = straight((0.0, 0.0), 0.0, 0.4, n)
+    tracks = {"own": own, "near": straight((40.0, 17.0), 180.0, 0.4, n), "far": straight((40.0, 18.0), 180.0, 0.4, n),
+              "seen": straight((40.0, -40.0), 180.0, 0.4, n)}
+    res = fake_run(tracks, {"near": ["none"] * n, "far": ["none"] * n, "seen": ["give_way"] * n})
+    encs, _ = encounter_metrics(res)
+    assert [e["contact"] for e in encs] == ["near", "seen"]
+    assert encs[0]["cpa_separation_m"] == pytest.approx(10.0) and encs[0]["first_role"] is None
