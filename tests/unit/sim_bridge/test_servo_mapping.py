@@ -136,3 +136,22 @@ def test_the_bow_tunnel_on_the_helm_pushes_its_share_to_starboard_on_right_rudde
     assert rudder_throttle_tau(CS2, pwm, RudderThrottle(steer_tunnels=share)) == pytest.approx(
         [0.0, share, share * 1.0])
     assert rudder_throttle_tau(CS2, pwm)[2] == pytest.approx(0.0)   # stock layout: tunnel idle, no thrust, no moment
+
+
+def test_that_an_output_the_frame_does_not_carry_is_neutral_and_the_last_one_it_carries_is_read():
+    """Steering on servo 1, throttle on servo 3: a frame of 2 outputs has no throttle (no force, not full
+    astern); a frame of exactly 3 reads servo 3. The channel table likewise reads its highest channel (5)
+    from a frame of 5 and leaves it at 0 N in a frame of 4."""
+    short = rudder_throttle_command(CS2.actuator, [1500, 1500])
+    assert np.all(short.force_n == 0.0)
+    full = rudder_throttle_command(CS2.actuator, [1500, 1500, 1750])      # t = 250 / 500
+    assert full.force_n == pytest.approx([1.0, 1.0, 0.0])
+    tunnel = value_to_pwm(next(ch for ch in CS2.pwm if ch.channel == 5), 1.0)
+    five = channel_table_command(CS2, [1500, 1500, 1500, 1500, tunnel])
+    assert five.force_n[2] == pytest.approx(1.0, abs=2.0 / 390)           # 1 us of the 390 us span
+    assert channel_table_command(CS2, [1500, 1500, 1500, 1500]).force_n[2] == 0.0
+
+
+def test_that_pwm_beyond_the_servo_range_is_clamped_at_both_ends():
+    assert normalized(900, (1000, 1500, 2000)) == -1.0 and normalized(2100, (1000, 1500, 2000)) == 1.0
+    assert normalized(1250, (1000, 1500, 2000)) == -0.5 and normalized(0, (1000, 1500, 2000)) == 0.0
