@@ -145,3 +145,13 @@ def test_that_an_unreadable_file_is_bad_input(tmp_path, capsys):
     bad.write_text("not a recording")
     assert review.main([str(bad)]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_that_the_verdict_is_safe_while_discs_touch_and_no_data_without_pairs():
+    def report(pairs):
+        lo = min((p.min_separation_m for p in pairs.values()), default=math.inf)
+        return review.ReviewReport(lo, pairs, [], "truth", {}, ["x"])
+    touch = review.PairMinimum("a~b", 0.0, 12.0, 1.5)
+    assert report({"a~b": touch}).verdict == "SAFE"                      # eq. 8: Delta >= 0
+    assert report({"a~b": review.PairMinimum("a~b", -1e-6, 12.0, 1.5)}).verdict == "UNSAFE"
+    assert report({}).verdict == "NO DATA" and report({}).min_separation_m == math.inf
