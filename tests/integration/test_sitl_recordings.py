@@ -29,7 +29,7 @@ def sitl_run(scenario: Path, out: Path, speedup: float) -> dict:
     """``hold``: the ships move once every companion commands (the scenario's t = 0 met under control). Without it
     each ship waited for its own companion's start-up (30-55 s simulated at 20x) and the crafts started up to 6 s
     apart; paper Case 1 with craft1 3 s or more behind craft2 took the slow mode (min +1.1 m, craft1 arriving at
-    271-284 s of the 300, and once not at all), on every code measured (README: issue 10, "Session 14's fixes:
+    271-284 s of the 300, and once not at all), on every code measured (docs/history/issue10.md, "Session 14's fixes:
     withdrawn, then re-landed")."""
     from tools.sitl import run_sitl
     summary = run_sitl(scenario, out, speedup=speedup, output="guided", quiet=True, hold=True)
