@@ -98,3 +98,23 @@ def test_that_the_short_way_is_kept_when_its_arc_keeps_short_way_clear_m(clear_m
     stbd, port = step.arc_separation_m
     assert stbd == pytest.approx(0.854, abs=0.01) and port == pytest.approx(2.0, abs=0.01)
     assert step.side == side
+
+
+def test_that_the_arc_slows_and_speeds_up_at_the_settings_rates_step_by_step():
+    # no turn, after_turn_s = 10 s in 40 Euler steps of 0.25 s; a disc 7 m ahead, radii 2 + 2.
+    s = GuidedTurnSettings(turn_speed_mps=0.2, decel_mps2=0.02, accel_mps2=0.1, after_turn_s=10.0)
+    ahead = [static(7.0, 0.0, 2.0)]
+    # 0.4 -> 0.2 m/s at 0.02 m/s^2: v_k = 0.4 - 0.005 k (k = 1..40): 0.25 (16 - 0.005 * 820) = 2.975 m run
+    slow = arc_min_separation_m(np.zeros(2), 0.0, 0.4, 1, 0.0, 0.0, 0.2, 2.0, ahead, s)
+    assert slow == pytest.approx(7.0 - 2.975 - 4.0, abs=1e-9)
+    # 0.1 -> 0.3 m/s at 0.1 m/s^2: 0.1 + 0.025 k up to k = 8, then 0.3: 0.25 (0.8 + 0.9 + 32 * 0.3) = 2.825 m
+    fast = arc_min_separation_m(np.zeros(2), 0.0, 0.1, 1, 0.0, 0.0, 0.3, 2.0, ahead, s)
+    assert fast == pytest.approx(7.0 - 2.825 - 4.0, abs=1e-9)
+
+
+def test_that_a_contact_moves_at_its_velocity_over_the_arc():
+    # own stopped (target 0), a contact 20 m north closing south at 1 m/s: at t = 10 s it is 10 m off,
+    # separation 10 - 2 - 2 = 6 m, the least of the run
+    s = GuidedTurnSettings(after_turn_s=10.0)
+    closing = Obstacle("c", np.array([20.0, 0.0]), np.array([-1.0, 0.0]), 2.0, 1.0)
+    assert arc_min_separation_m(np.zeros(2), 0.0, 0.0, 1, 0.0, 0.0, 0.0, 2.0, [closing], s) == pytest.approx(6.0)
