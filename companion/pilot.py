@@ -507,8 +507,7 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
     for ident in cone.unavoidable:
         rules[ident] = "2(b): no safe velocity, largest CPA"
     # latched: a held contact's, an asked one's, or one latched before (cone.sides names only plan.obstacles)
-    held, latched = contacts, memory.sides
-    sides = {i: sd for i, sd in cone.sides.items() if i in held or asked.get(i) is not None or i in latched}
+    sides = {i: sd for i, sd in cone.sides.items() if i in contacts or asked.get(i) is not None or i in memory.sides}
     return cone.result, rules, cone.unavoidable, sides
 
 

@@ -532,7 +532,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _write_atomic(args.out / SPEC_FILE, json.dumps(_spec_of(args), indent=2) + "\n")
     todo = [s for s in specs if s.run_id not in store.done]
     if args.resume:
-        errors = sum(1 for r in read_rows(store.runs_path) if r["error"])
+        errors = len(store.errored)
         print(f"resuming: {len(specs) - len(todo)} of {len(specs)} runs stored"
               + (f" (repaired: {store.repaired})" if any(store.repaired.values()) else "")
               + (f"; {errors} of them name an error (--retry-errors runs them again)" if errors else ""),

@@ -86,6 +86,7 @@ class ResultStore:
         self._lock = None
         self._fds: dict[str, int] = {}
         self.done: set[str] = set()
+        self.errored: set[str] = set()   # stored runs whose row names an error (in done too)
         self.repaired = {"torn_bytes": 0, "orphan_encounters": 0, "error_rows": 0}
 
     # -- opening --------------------------------------------------------------------------
@@ -117,9 +118,11 @@ class ResultStore:
                 self.close()
                 raise StoreError(f"{path}: columns {header} differ from this version's {list(fields)}; "
                                  f"continue it with the version that wrote it, or choose another --out")
+        rows = read_rows(self.runs_path)
         if retry_errors:
-            self._drop_error_rows()
-        self.done = {r["run_id"] for r in read_rows(self.runs_path)}
+            rows = self._drop_error_rows(rows)
+        self.done = {r["run_id"] for r in rows}
+        self.errored = {r["run_id"] for r in rows if r.get("error")}
         self._drop_orphans()
         for name, path in (("runs", self.runs_path), ("encounters", self.encounters_path)):
             self._fds[name] = os.open(path, os.O_WRONLY | os.O_APPEND)
@@ -132,12 +135,12 @@ class ResultStore:
             _rewrite(self.encounters_path, self.encounter_fields, keep)
             self.repaired["orphan_encounters"] += len(rows) - len(keep)
 
-    def _drop_error_rows(self) -> None:
-        rows = read_rows(self.runs_path)
+    def _drop_error_rows(self, rows: list[dict[str, str]]) -> list[dict[str, str]]:
         keep = [r for r in rows if not r.get("error")]
         if len(keep) < len(rows):
             _rewrite(self.runs_path, self.run_fields, keep)
             self.repaired["error_rows"] += len(rows) - len(keep)
+        return keep
 
     # -- appending ------------------------------------------------------------------------
     def append(self, row: Mapping, encounters: Sequence[Mapping]) -> None:

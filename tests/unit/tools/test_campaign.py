@@ -117,9 +117,9 @@ def test_that_rows_naming_an_error_are_dropped_only_when_asked(tmp_path):
         s.append({"run_id": "b", "error": "FileNotFoundError: [Errno 2] No such file or directory"}, [])
         s.append({"run_id": "c", "error": ""}, [])
     with ResultStore(tmp_path, fields, EFIELDS).open(resume=True) as s:
-        assert s.done == {"a", "b", "c"} and s.repaired["error_rows"] == 0
+        assert s.done == {"a", "b", "c"} and s.errored == {"b"} and s.repaired["error_rows"] == 0
     with ResultStore(tmp_path, fields, EFIELDS).open(resume=True, retry_errors=True) as s:
-        assert s.done == {"a", "c"} and s.repaired["error_rows"] == 1
+        assert s.done == {"a", "c"} and s.errored == set() and s.repaired["error_rows"] == 1
         s.append({"run_id": "b", "error": ""}, [{"contact": "c2"}])
     assert [(r["run_id"], r["error"]) for r in read_rows(tmp_path / "runs.csv")] == [("a", ""), ("c", ""), ("b", "")]
     assert [(r["run_id"], r["contact"]) for r in read_rows(tmp_path / "encounters.csv")] == [("a", "c1"), ("b", "c2")]
