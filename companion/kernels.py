@@ -21,11 +21,12 @@ def compile_kernels() -> float:
     t0 = time.perf_counter()
     from companion.control.allocation import allocate, allocator
     from companion.control.feedback_linearization import ControlSettings, pd_feedback_linearization
-    from companion.control.pd_allocation import pd_allocate
+    from companion.control.pd_allocation import pd_allocate, pd_allocate_via
     from companion.guidance.avoidance import avoid_cones, redundant_cutoffs
     from companion.guidance.colregs import _alteration_search, _manoeuvre_turn, _risk_screen
     from companion.obstacle import Obstacle
-    from companion.pilot import _least_ttc
+    from companion.exact_hypot import hypot
+    from companion.pilot import _least_ttc, _plan_screen
     from companion.qp import solve_qp
     from companion.tracking import Report, Tracker, TrackingSettings, _predicted_discs, cog_sog_velocity
     from companion.vessel import (VesselModel, coriolis_damping_force, load_vessel, rk4_many, rk4_step,
@@ -41,6 +42,8 @@ def compile_kernels() -> float:
     pd_feedback_linearization(model, z, z, z, 1.0, ControlSettings())
     pd_allocate(model, z, z, z, 1.0, ControlSettings(), allocator(vc.actuator, vc.allocation),
                 np.zeros(len(vc.actuator)))   # the pilot's one call of eq. 4 and eq. 6-7
+    pd_allocate_via(model, z, z, z[:2], 0.5, 0.02, 1.0, ControlSettings(), allocator(vc.actuator, vc.allocation),
+                    np.zeros(len(vc.actuator)))   # ... with the via point, where exact_hypot holds
     rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
     for side, astern in ((1, True), (-1, False)):
         _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)
@@ -49,6 +52,8 @@ def compile_kernels() -> float:
     _manoeuvre_turn(0.3, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, P, V, R, np.ones(2, dtype=np.int64), 1.0, True, 0.26, 1.0,
                      0.09, 8, 60.0, 3.0, 6)
     _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
+    hypot(3.0, 4.0)
+    _plan_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 9.0, 0.0, 100.0, 0.3, 10.0, True, np.empty((5, 2)))
     redundant_cutoffs(np.zeros(2), np.zeros(2), 1.0, [], radial=frozenset(), horizon_s=25.0, margin_m=1.0,
                       max_speed_mps=0.5, stacked=(P, V, R))
     near = Obstacle("w", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 1.0, 0.5)

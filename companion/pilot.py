@@ -18,7 +18,7 @@ import numpy as np
 
 from companion.control.allocation import AllocationResult, Allocator
 from companion.control.feedback_linearization import via_point
-from companion.control.pd_allocation import pd_allocate
+from companion.control.pd_allocation import pd_allocate, pd_allocate_via
 from companion.guidance import colregs
 from companion.guidance import escape as escape_lookahead
 from companion.guidance.avoidance import RULE_DEPARTURE_COST, AvoidanceResult, Side, avoid, avoid_cones
@@ -30,6 +30,8 @@ from companion.zones import is_zone_ident
 from companion.settings import CompanionSettings
 from companion.vessel import VesselConfig, VesselModel
 from companion.records import fast_init
+from companion import exact_hypot
+from companion.exact_hypot import hypot
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,8 +150,13 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     g = params.settings.guidance
     pos = eta[:2]
     many = len(obstacles) >= SCREEN_MIN_CONTACTS
-    stacked = None
-    if many:
+    stacked = screened = None
+    risk = g.trigger == "risk"
+    vo = g.method == "velocity_obstacle"
+    if obstacles and FUSED_PLAN:
+        in_range, nid, d, stacked, dist_target, U, ttc, slower, screened = _plan_screen_fused(
+            params, pos, vel_ned_mps, obstacles, goal_ned_m, vo)
+    elif many:
         in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
     else:
         in_range, nid, d = [], None, math.inf
@@ -163,19 +170,22 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                     nid, d = ob.ident, sep
         if in_range:   # for the compiled time to contact and cone QP (cheaper than their scalar loops from 2 on)
             stacked = stack_obstacles(in_range)
-    dist_target = math.hypot(goal_ned_m[0] - pos[0], goal_ned_m[1] - pos[1])
-    U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
-    risk = g.trigger == "risk"
-    ttc = math.inf
+    if screened is None:
+        dist_target = math.hypot(goal_ned_m[0] - pos[0], goal_ned_m[1] - pos[1])
+        U = desired_velocity(pos, goal_ned_m, params.cruise_speed_mps, g.slowdown_time_s)
     ttc_band = math.inf     # what the time band compares (a contact faster than us: scaled, below)
     faster = None          # per contact in range: _faster_mask (asked again by the look-ahead)
-    if risk and in_range:   # min over in_range of time_to_contact_s at both velocities, compiled
-        ttc = ttc_band = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
+    if not (risk and in_range):
+        ttc = math.inf
+    else:   # min over in_range of time_to_contact_s at both velocities, compiled (fused: computed already)
+        if screened is None:
+            ttc = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), stacked)
+        ttc_band = ttc
         # A contact faster than our top speed enters the band at the look-ahead's horizon (two band times),
         # not one: with two of them converging the escape set closed before either was 25 s away, and the
         # look-ahead, asked at 25 s, had 0.5 m of clearance left (fast-30-00086). Same latch as the look-ahead.
         P, Vj, Rj = stacked
-        faster = _faster_mask(g, in_range, Vj, memory.escape_fast)
+        faster = _faster_mask(g, in_range, Vj, memory.escape_fast, None if screened is None else screened[0])
         if any(faster):
             fast = np.array(faster)
             ttc_fast = _least_time_to_contact_many(params, pos, (vel_ned_mps, U), (P[fast], Vj[fast], Rj[fast]))
@@ -183,12 +193,14 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     mode = select_mode(g, memory.mode, d, dist_target, ttc_band, params.band_time_s)
     # The velocity-obstacle method judges risk on the planned motion U: once it has slowed behind a
     # slow vessel, its own velocity shows no risk and it would never take the overtaking role.
-    risk_vel = U if g.method == "velocity_obstacle" and math.hypot(vel_ned_mps[0], vel_ned_mps[1]) < math.hypot(
-        U[0], U[1]) else vel_ned_mps
+    if screened is None:
+        slower = vo and math.hypot(vel_ned_mps[0], vel_ned_mps[1]) < math.hypot(U[0], U[1])
+    risk_vel = U if slower else vel_ned_mps
     roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, float(eta[2]),
                                  in_range, t_s, own_disc_radius_m=params.disc_radius_m,
                                  act_time_s=params.band_time_s if risk else 0.0,
-                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked)
+                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked,
+                                 screened=screened)
     U_biased = U
     if mode in ("colregs", "emergency"):
         # the same planned motion judges whether a contact is past: two slowed vessels side by side move
@@ -196,7 +208,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         # toggling the bias each step (a cooperating pair eroded 0.35 m of separation that way, fast-3-00851)
         U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, risk_vel, float(eta[2]), in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
-                                     slacken_for_port_crossers=g.method == "velocity_obstacle", stacked=stacked)
+                                     slacken_for_port_crossers=vo, stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
     return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked, faster)
 
@@ -234,6 +246,106 @@ def _in_range_many(params: PilotParams, pos: np.ndarray, obstacles: Sequence[Obs
         if s_i < d:
             nid, d = obstacles[i].ident, s_i
     return in_range, nid, d, (P[idx], V[idx], R[idx])
+
+
+# plan_velocity's per-contact arithmetic in one compiled call (_plan_screen), whatever the count: the range screen
+# and the nearest, U, the time to contact, each contact's speed and its CPA on the velocity that judges risk. Bit
+# for bit only with CPython's own hypot (exact_hypot); where this interpreter's is another, the code above it
+# (the scalar loop, or _in_range_many's arrays from SCREEN_MIN_CONTACTS on).
+FUSED_PLAN = exact_hypot.EXACT
+FUSED_VIA = exact_hypot.EXACT   # pilot_step's via point inside the PD law and allocation's call (pd_allocate_via)
+
+
+def _plan_screen_fused(params: PilotParams, pos: np.ndarray, vel_ned_mps: np.ndarray, obstacles: Sequence[Obstacle],
+                       goal_ned_m: np.ndarray, vo: bool):
+    """(in range, nearest ident, its separation, stacked arrays of those in range, distance to the goal, U,
+    least time to contact over those in range, U judges risk, (speeds, separations, dcpa, tcpa) of those in
+    range as lists): what plan_velocity's Python computes, from one :func:`_plan_screen` call."""
+    g = params.settings.guidance
+    P, V, R = stack_obstacles(obstacles)
+    k = len(obstacles)
+    out = np.empty((5, k))
+    (pn, pe), (vn, ve) = np.asarray(pos, float).tolist(), np.asarray(vel_ned_mps, float).tolist()
+    gn, ge = float(goal_ned_m[0]), float(goal_ned_m[1])
+    near, d, dist_target, u0, u1, ttc, slower, n_in = _plan_screen(
+        P, V, R, float(params.disc_radius_m), pn, pe, vn, ve, gn, ge, float(g.sensing_range_m),
+        float(params.cruise_speed_mps), float(g.slowdown_time_s), vo, out)
+    U = np.array([u0, u1])
+    if n_in == 0:
+        return [], None, math.inf, None, dist_target, U, ttc, slower, ([], [], [], [])
+    inside, speeds, seps, dcpa, tcpa = out.tolist()
+    nid = obstacles[near].ident if near >= 0 else None   # (none nearer than inf: an infinite range and separation)
+    if n_in == k:
+        return (list(obstacles), nid, d, (P, V, R), dist_target, U, ttc, slower,
+                (speeds, seps, dcpa, tcpa))
+    idx = [i for i, f in enumerate(inside) if f]
+    stacked = (P[idx], V[idx], R[idx])
+    return ([obstacles[i] for i in idx], nid, d, stacked, dist_target, U, ttc, slower,
+            ([speeds[i] for i in idx], [seps[i] for i in idx], [dcpa[i] for i in idx], [tcpa[i] for i in idx]))
+
+
+@numba.njit(cache=True)
+def _plan_screen(P, V, R, own_R, pn, pe, vn, ve, gn, ge, rng, cruise, slowdown, vo, out):  # pragma: no cover
+    """plan_velocity's operations in their order, exact_hypot.hypot for math.hypot: the range screen and the
+    nearest (its loop), the distance to the goal and U (supervisor.desired_velocity), the least time to contact
+    over those in range at both velocities (_least_ttc), whether U judges risk (slower than U, velocity
+    obstacles), and per contact into out (5, k): in range (1.0), speed (ob.speed_mps), disc separation, dcpa and
+    tcpa on the velocity that judges risk (colregs.assess: its _cpa_xy). Returns (index of the nearest in range,
+    its separation, distance to the goal, U north, U east, time to contact, U judges risk, how many in range)."""
+    k = P.shape[0]
+    near, d, n_in = -1, math.inf, 0
+    for i in range(k):
+        sep = hypot(pn - P[i, 0], pe - P[i, 1]) - (own_R + R[i])
+        inside = sep <= rng
+        out[0, i] = 1.0 if inside else 0.0
+        out[1, i] = hypot(V[i, 0], V[i, 1])
+        out[2, i] = sep
+        if inside:
+            n_in += 1
+            if sep < d:
+                near, d = i, sep
+    dn, de = gn - pn, ge - pe
+    dist = hypot(dn, de)
+    u0, u1 = 0.0, 0.0
+    if not dist < 1e-9:
+        v = dist / slowdown
+        speed = v if v < cruise else cruise          # min(cruise, dist / slowdown)
+        u0, u1 = dn / dist * speed, de / dist * speed
+    slower = vo and hypot(vn, ve) < hypot(u0, u1)
+    rvn, rve = (u0, u1) if slower else (vn, ve)
+    best = math.inf
+    done = False
+    for i in range(k):
+        if out[0, i] == 0.0:
+            continue
+        rx, ry = P[i, 0] - pn, P[i, 1] - pe          # colregs._cpa_xy(own, risk velocity, contact)
+        vx, vy = V[i, 0] - rvn, V[i, 1] - rve
+        vv = vx * vx + vy * vy
+        tcpa = 0.0 if vv < 1e-12 else -(rx * vx + ry * vy) / vv
+        t = 0.0 if 0.0 > tcpa else tcpa              # max(tcpa, 0.0)
+        out[3, i] = hypot(rx + vx * t, ry + vy * t)
+        out[4, i] = tcpa
+        if done:
+            continue
+        radius = own_R + R[i]                          # _least_ttc's body, contact by contact
+        c = rx * rx + ry * ry - radius * radius
+        if c <= 0.0:
+            best, done = 0.0, True
+            continue
+        for m in range(2):
+            wx = V[i, 0] - (vn if m == 0 else u0)
+            wy = V[i, 1] - (ve if m == 0 else u1)
+            a = wx * wx + wy * wy
+            b = rx * wx + ry * wy
+            if a < 1e-12 or b >= 0.0:
+                continue
+            disc = b * b - a * c
+            if disc < 0.0:
+                continue
+            tt = (-b - math.sqrt(disc)) / a
+            if tt < best:
+                best = tt
+    return near, d, dist, u0, u1, best, slower, n_in
 
 
 def _least_time_to_contact_many(params: PilotParams, pos: np.ndarray, own_vels, stacked) -> float:
@@ -317,10 +429,15 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
         announced |= {SHORE_FIRST}
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
-    eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
     az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
-    tau, tau_unsat, alloc = pd_allocate(params.model, eta, nu, eta_ref, omega, s.control, params.allocator, az_prev,
-                                        warm=memory.allocation)    # eq. 4, then eq. 6-7: one compiled call
+    if FUSED_VIA:   # the via point, eq. 4, then eq. 6-7: one compiled call (the via point's hypot: CPython's)
+        eta_ref, tau, tau_unsat, alloc = pd_allocate_via(params.model, eta, nu, V, s.control.lead_s(omega),
+                                                         s.control.heading_hold_radius_m, omega, s.control,
+                                                         params.allocator, az_prev, warm=memory.allocation)
+    else:
+        eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
+        tau, tau_unsat, alloc = pd_allocate(params.model, eta, nu, eta_ref, omega, s.control, params.allocator,
+                                            az_prev, warm=memory.allocation)    # eq. 4, then eq. 6-7: one compiled call
     out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
@@ -351,15 +468,19 @@ def escape_envelope(params: PilotParams) -> escape_lookahead.Envelope:
                                      top_speed_mps=params.settings.guidance.max_speed_mps, lag_s=1.5)
 
 
-def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latched: frozenset[str]) -> tuple:
-    """Per obstacle: a contact (not a zone) faster than our top speed, its speed from vel_ned_mps (k, 2); one
-    counted so last step (latched) stays so down to ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the
-    look-ahead ask the same question (the band's answer is kept in VelocityPlan.faster)."""
-    top, hypot = g.max_speed_mps, math.hypot
+def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latched: frozenset[str],
+                 speeds: list | None = None) -> tuple:
+    """Per obstacle: a contact (not a zone) faster than our top speed, its speed from vel_ned_mps (k, 2) (or
+    ``speeds``, the same hypots computed already); one counted so last step (latched) stays so down to
+    ESCAPE_FAST_HYSTERESIS_MPS below it. The early band and the look-ahead ask the same question (the band's
+    answer is kept in VelocityPlan.faster)."""
+    top = g.max_speed_mps
     low = top - ESCAPE_FAST_HYSTERESIS_MPS
+    if speeds is None:
+        speeds = [math.hypot(vn, ve) for vn, ve in vel_ned_mps.tolist()]
     # the speed test first: most contacts are slower, and the zone test is skipped for them
-    return tuple(hypot(vn, ve) > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
-                 for ob, (vn, ve) in zip(obstacles, vel_ned_mps.tolist()))
+    return tuple(s > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
+                 for ob, s in zip(obstacles, speeds))
 
 
 def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,

@@ -9,13 +9,15 @@ skips one kernel dispatch and the two Python wrappers' argument handling (~2 us 
 
 from __future__ import annotations
 
+import math
 import time
 
 import numba
 import numpy as np
 
 from companion.control.allocation import _NO_WARM, AllocationResult, Allocator, _allocate_packed
-from companion.control.feedback_linearization import _ZERO3, ControlSettings, _pd_fl, pd_feedback_linearization
+from companion.control.feedback_linearization import _ZERO3, ControlSettings, _pd_fl, pd_feedback_linearization, via_point
+from companion.exact_hypot import hypot
 from companion.vessel import VesselModel
 
 
@@ -30,17 +32,45 @@ def pd_allocate(model: VesselModel, eta: np.ndarray, nu: np.ndarray, eta_ref: np
         tau, tau_unsat = pd_feedback_linearization(model, eta, nu, eta_ref, omega_radps, settings)
         return tau, tau_unsat, allocator.allocate(tau, azimuth_prev_rad, warm=warm)
     t0 = time.perf_counter()
-    prev = np.asarray(azimuth_prev_rad, dtype=float)
-    if prev.shape != (allocator.p,):
-        raise ValueError(f"azimuth_prev_rad must be ({allocator.p},), got {prev.shape}")
-    if warm is None or warm.sign_pattern < 0:
-        start, pattern = _NO_WARM, -1
-    else:
-        start, pattern = warm.multiplier, warm.sign_pattern
+    prev, start, pattern = _warm_start(allocator, azimuth_prev_rad, warm)
     lim = settings.tau_max
     out, ok, iterations, pattern = _pd_allocate(
         model.coeffs, model.M, eta, nu, eta_ref, float(omega_radps), float(settings.zeta), float(lim[0]),
         float(lim[1]), float(lim[2]), _ZERO3, prev, start, pattern, *allocator._packed)
+    return _unpack(allocator, out, ok, iterations, pattern, t0)
+
+
+def pd_allocate_via(model: VesselModel, eta: np.ndarray, nu: np.ndarray, vel_ned_mps: np.ndarray, lead_s: float,
+                    heading_hold_radius_m: float, omega_radps: float, settings: ControlSettings, allocator: Allocator,
+                    azimuth_prev_rad: np.ndarray, warm: AllocationResult | None = None):
+    """(eta_ref (3,), tau_sat, tau_unsat, allocation): feedback_linearization.via_point(eta, vel_ned_mps, lead_s,
+    heading_hold_radius_m), then :func:`pd_allocate` toward it, in one compiled call: the via point's operations
+    in its order with CPython's own hypot (exact_hypot; callers use this only where exact_hypot.EXACT holds)."""
+    if not isinstance(allocator, Allocator):
+        eta_ref = via_point(eta, vel_ned_mps, lead_s, heading_hold_radius_m)
+        return (eta_ref, *pd_allocate(model, eta, nu, eta_ref, omega_radps, settings, allocator, azimuth_prev_rad,
+                                      warm=warm))
+    t0 = time.perf_counter()
+    prev, start, pattern = _warm_start(allocator, azimuth_prev_rad, warm)
+    lim = settings.tau_max
+    eta_ref = np.empty(3)
+    out, ok, iterations, pattern = _pd_allocate_via(
+        model.coeffs, model.M, eta, nu, float(vel_ned_mps[0]), float(vel_ned_mps[1]), float(lead_s),
+        float(heading_hold_radius_m), eta_ref, float(omega_radps), float(settings.zeta), float(lim[0]),
+        float(lim[1]), float(lim[2]), _ZERO3, prev, start, pattern, *allocator._packed)
+    return (eta_ref, *_unpack(allocator, out, ok, iterations, pattern, t0))
+
+
+def _warm_start(allocator: Allocator, azimuth_prev_rad, warm):
+    prev = np.asarray(azimuth_prev_rad, dtype=float)
+    if prev.shape != (allocator.p,):
+        raise ValueError(f"azimuth_prev_rad must be ({allocator.p},), got {prev.shape}")
+    if warm is None or warm.sign_pattern < 0:
+        return prev, _NO_WARM, -1
+    return prev, warm.multiplier, warm.sign_pattern
+
+
+def _unpack(allocator: Allocator, out, ok, iterations, pattern, t0):
     p = allocator.p
     alloc = AllocationResult(out[6:6 + p], out[6 + p:6 + 2 * p], out[6 + 2 * p:9 + 2 * p], out[9 + 2 * p:12 + 2 * p],
                              "optimal" if ok else "failed", iterations, (time.perf_counter() - t0) * 1e6,
@@ -63,4 +93,19 @@ def _pd_allocate(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zer
     return out, ok, steps, pattern
 
 
-__all__ = ["pd_allocate"]
+@numba.njit(cache=True)
+def _pd_allocate_via(coeffs, M, eta, nu, vn, ve, lead, hold, eta_ref, omega, zeta, lim0, lim1, lim2, zero3, prev, warm,
+                     warm_pattern, idx, flat, r, m):  # pragma: no cover (compiled)
+    """feedback_linearization.via_point into eta_ref (3,) (exact_hypot.hypot for math.hypot; atan2 is libm's in
+    both), then _pd_allocate toward it."""
+    dn, de = lead * vn, lead * ve
+    if hypot(dn, de) < hold:
+        heading = eta[2]
+    else:
+        heading = math.atan2(de, dn)
+    eta_ref[0], eta_ref[1], eta_ref[2] = eta[0] + dn, eta[1] + de, heading
+    return _pd_allocate(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zero3, prev, warm, warm_pattern,
+                        idx, flat, r, m)
+
+
+__all__ = ["pd_allocate", "pd_allocate_via"]

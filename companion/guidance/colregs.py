@@ -374,7 +374,8 @@ def _classify(settings: ColregsSettings, own_pos: np.ndarray, own_vel: np.ndarra
 def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.ndarray,
            own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle], t_s: float,
            *, own_disc_radius_m: float = 0.0, act_time_s: float = 0.0,
-           own_max_speed_mps: float = math.inf, stacked=None) -> tuple[dict[str, Role], ColregsMemory]:
+           own_max_speed_mps: float = math.inf, stacked=None,
+           screened: tuple | None = None) -> tuple[dict[str, Role], ColregsMemory]:
     """Roles of own vessel toward every obstacle, and the memory for the next cycle.
 
     A contact with risk of collision (rule 7) is classified once (13 before 14 before 15) and
@@ -386,6 +387,8 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     overtaken by a vessel faster than ``own_max_speed_mps`` (no speed of ours lets it pass
     clear; only getting out of its path does). Defaults: neither (the paper's rule layer).
     ``stacked``: (pos (k, 2), vel (k, 2), disc radius (k,)) of the obstacles if the caller has them.
+    ``screened``: (speeds, disc separations, dcpa, tcpa) of the obstacles as lists, computed already by the caller
+    with this function's operations (pilot._plan_screen, on CPython's hypot): the loop then reads them.
     """
     own_pos = np.asarray(own_pos_ned_m, float)
     own_vel = np.asarray(own_vel_ned_mps, float)
@@ -395,8 +398,13 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         idents = [ob.ident for ob in obstacles]
         if len(set(idents)) == len(idents):  # (a repeated ident: the scalar loop, last one wins)
             roles = dict.fromkeys(idents, "none")
-            obstacles = [obstacles[i] for i in _maybe_roled(settings, memory, own_pos, own_vel, own_disc_radius_m,
-                                                             obstacles, stacked)]
+            idx = _maybe_roled(settings, memory, own_pos, own_vel, own_disc_radius_m, obstacles, stacked).tolist()
+            obstacles = [obstacles[i] for i in idx]
+            if screened is not None:
+                screened = tuple([col[i] for i in idx] for col in screened)
+    if screened is not None and settings.enabled:
+        return _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstacles, t_s, own_disc_radius_m,
+                                act_time_s, own_max_speed_mps, roles, screened)
     own_n, own_e, own_vn, own_ve = float(own_pos[0]), float(own_pos[1]), float(own_vel[0]), float(own_vel[1])
     for ob in obstacles:
         roles[ob.ident] = "none"
@@ -412,6 +420,33 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         dcpa, tcpa = _cpa_xy(own_n, own_e, own_vn, own_ve, on, oe, ovn, ove)
         prior = memory.contacts.get(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
+            continue  # past and clear: released
+        if prior is None:
+            if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
+                continue
+            prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
+        if prior.role in ("stand_on", "overtaken") and not prior.acting:
+            if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
+                    prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
+                prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, acting=True)
+        kept[ob.ident] = prior
+        roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
+    return roles, ColregsMemory(kept)
+
+
+def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstacles, t_s, own_disc_radius_m,
+                     act_time_s, own_max_speed_mps, roles, screened):
+    """The loop of :func:`assess` on each contact's speed, separation and CPA computed already (``screened``)."""
+    kept: dict[str, ContactMemory] = {}
+    static, clear = settings.static_speed_mps, settings.clear_separation_m
+    prior_of = memory.contacts.get
+    for ob, speed, separation, dcpa, tcpa in zip(obstacles, *screened):
+        roles[ob.ident] = "none"
+        if speed < static:
+            continue
+        radii = own_disc_radius_m + ob.disc_radius_m
+        prior = prior_of(ob.ident)
+        if prior is not None and tcpa <= 0.0 and separation >= clear:
             continue  # past and clear: released
         if prior is None:
             if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above

@@ -82,3 +82,43 @@ def test_that_another_allocator_is_called_with_the_pd_laws_saturated_tau():
                                       ControlSettings(), Recording(), np.zeros(3))
     assert tau.tolist() == [2.0, 0.0, 0.0] and tau_unsat[0] > 2.0
     assert seen[0][0].tolist() == tau.tolist() and out.residual.tolist() == tau.tolist()
+
+
+@pytest.mark.skipif(not __import__("companion.exact_hypot").exact_hypot.EXACT,
+                    reason="this interpreter's math.hypot is not CPython 3.11's")
+def test_that_the_call_with_the_via_point_is_via_point_then_pd_allocate_to_the_bit():
+    from companion.control.feedback_linearization import via_point
+    from companion.control.pd_allocation import pd_allocate_via
+
+    rng = np.random.default_rng(1414)
+    allocator = Allocator(VESSEL.actuator, VESSEL.allocation)
+    settings = ControlSettings()
+    held = turned = 0
+    az, warm = np.zeros(len(VESSEL.actuator)), None
+    for case in range(3000):
+        eta, nu = rng.normal(0.0, [20.0, 20.0, 2.0]), rng.normal(0.0, [0.3, 0.1, 0.1])
+        lead, hold = float(rng.uniform(0.1, 3.0)), float(rng.choice([0.0, 0.02, rng.uniform(0.0, 0.5)]))
+        if case % 3 == 0:      # on the hold radius to rounding: |lead V| within a few ulps of hold
+            a = rng.uniform(-math.pi, math.pi)
+            s = hold / lead * (1.0 + rng.integers(-3, 4) * 2.0 ** -52)
+            V = np.array([s * math.cos(a), s * math.sin(a)])
+        elif case % 3 == 1:    # where libm's hypot and CPython's round apart, the hold radius between them
+            lead = 1.0
+            while True:
+                V = rng.uniform(-0.05, 0.05, 2)
+                h_py, h_libm = math.hypot(V[0], V[1]), float(np.hypot(V[0], V[1]))
+                if h_py != h_libm:
+                    break
+            hold = max(h_py, h_libm)
+        else:
+            V = rng.normal(0.0, 0.3, 2) * (0.0 if case % 11 == 0 else 1.0)
+        omega = float(rng.choice([0.8, 4.0]))
+        want_ref = via_point(eta, V, lead, hold)
+        want = pd_allocate(MODEL, eta, nu, want_ref, omega, settings, allocator, az, warm=warm)
+        got_ref, *got = pd_allocate_via(MODEL, eta, nu, V, lead, hold, omega, settings, allocator, az, warm=warm)
+        assert got_ref.tobytes() == want_ref.tobytes(), (eta, V, lead, hold)
+        _same(tuple(got), want)
+        held += bool(got_ref[2] == eta[2])
+        turned += bool(got_ref[2] != eta[2])
+        az, warm = want[2].azimuth_rad, want[2]
+    assert held > 300 and turned > 300
