@@ -240,6 +240,12 @@ DEFAULT_FIXES_REGRESSIONS = [
                                  # scored the overlap of now and the hold kept a near-stop 15 s (+0.51 with the fix)
     ("fast", 8, 2171, True),     # no arrival: 180 s at top speed ahead of ts2 (0.53 m/s, read faster) on its track
 ]
+# The fresh seed-10 side by side (AIS noise, contacts heard 60 s before the start): the default's one escapable
+# overlap, -0.441 m (ts2 and ts3 faster than us; the look-ahead's clear escape ran ahead on their track),
+# +3.13 with escape_out_of_path. Each case here runs with the 60 s warm-up (tools.campaign --ais-warmup 60).
+WARMUP_FIXES_REGRESSIONS = [
+    ("fast", 10, 275, True),
+]
 
 
 def _regression_id(case):
@@ -259,13 +265,14 @@ def _params(cases):
             if c in KNOWN_BROKEN else pytest.param(*c, id=_regression_id(c)) for c in cases]
 
 
-def _run_campaign_case(family, seed, index, noise, overrides=()):
+def _run_campaign_case(family, seed, index, noise, overrides=(), ais_warmup_s=0.0):
     import zlib
     from tools import campaign_random
     stem = campaign_random.scenario_name(family, seed, index)
     spec = campaign.RunSpec(stem, "default", campaign.settings_for(None, list(overrides)), f"{family}:{seed}:{index}",
                             None,
-                            (seed ^ zlib.crc32(stem.encode())) if noise else None)   # tools.campaign.plan's seed
+                            (seed ^ zlib.crc32(stem.encode())) if noise else None,   # tools.campaign.plan's seed
+                            ais_warmup_s=ais_warmup_s)
     row = campaign.run_one(spec)["row"]
     assert not row["error"], row["error"]
     assert row["escapability"] == "escapable"
@@ -283,6 +290,12 @@ def test_that_faster_traffic_from_the_campaigns_is_escaped_sideways(family, seed
                          ids=[_regression_id(c) for c in DEFAULT_FIXES_REGRESSIONS])
 def test_that_session_14s_opt_in_fixes_keep_their_cases_clear_and_arriving(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES)
+
+
+@pytest.mark.parametrize("family,seed,index,noise", WARMUP_FIXES_REGRESSIONS,
+                         ids=[_regression_id(c) + "-warmup" for c in WARMUP_FIXES_REGRESSIONS])
+def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES, ais_warmup_s=60.0)
 
 
 @pytest.mark.slow
