@@ -53,7 +53,7 @@ def compile_kernels() -> float:
                      0.09, 8, 60.0, 3.0, 6)
     _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
     hypot(3.0, 4.0)
-    _plan_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 9.0, 0.0, 100.0, 0.3, 10.0, True, np.empty((5, 2)))
+    _plan_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 9.0, 0.0, 100.0, 0.3, 10.0, True, 0.2, np.empty((6, 2)))
     redundant_cutoffs(np.zeros(2), np.zeros(2), 1.0, [], radial=frozenset(), horizon_s=25.0, margin_m=1.0,
                       max_speed_mps=0.5, stacked=(P, V, R))
     near = Obstacle("w", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 1.0, 0.5)

@@ -129,6 +129,7 @@ class VelocityPlan:
     time_to_contact_s: float = math.inf  # least over the contacts (trigger "risk" only)
     stacked: tuple | None = None         # (pos (k, 2), vel (k, 2), disc radius (k,)) of obstacles, when many
     faster: tuple | None = None          # per obstacle: faster than our top speed (latched), when asked
+    bearings: list | None = None         # per obstacle: colregs.relative_bearing_rad from own heading, when fused
 
 
 def stack_obstacles(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -150,12 +151,12 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     g = params.settings.guidance
     pos = eta[:2]
     many = len(obstacles) >= SCREEN_MIN_CONTACTS
-    stacked = screened = None
+    stacked = screened = bearings = None
     risk = g.trigger == "risk"
     vo = g.method == "velocity_obstacle"
     if obstacles and FUSED_PLAN:
-        in_range, nid, d, stacked, dist_target, U, ttc, slower, screened = _plan_screen_fused(
-            params, pos, vel_ned_mps, obstacles, goal_ned_m, vo)
+        in_range, nid, d, stacked, dist_target, U, ttc, slower, screened, bearings = _plan_screen_fused(
+            params, pos, vel_ned_mps, obstacles, goal_ned_m, vo, float(eta[2]))
     elif many:
         in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
     else:
@@ -210,7 +211,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=vo, stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
-    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked, faster)
+    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked, faster, bearings)
 
 
 # From this many contacts on, the per-contact loops of a step run over numpy arrays. Same results: the
@@ -257,40 +258,43 @@ FUSED_VIA = exact_hypot.EXACT   # pilot_step's via point inside the PD law and a
 
 
 def _plan_screen_fused(params: PilotParams, pos: np.ndarray, vel_ned_mps: np.ndarray, obstacles: Sequence[Obstacle],
-                       goal_ned_m: np.ndarray, vo: bool):
+                       goal_ned_m: np.ndarray, vo: bool, heading_rad: float):
     """(in range, nearest ident, its separation, stacked arrays of those in range, distance to the goal, U,
     least time to contact over those in range, U judges risk, (speeds, separations, dcpa, tcpa) of those in
-    range as lists): what plan_velocity's Python computes, from one :func:`_plan_screen` call."""
+    range as lists, their relative bearings from heading_rad): what plan_velocity's Python computes (and
+    _avoid_cones' relative bearings), from one :func:`_plan_screen` call."""
     g = params.settings.guidance
     P, V, R = stack_obstacles(obstacles)
     k = len(obstacles)
-    out = np.empty((5, k))
+    out = np.empty((6, k))
     (pn, pe), (vn, ve) = np.asarray(pos, float).tolist(), np.asarray(vel_ned_mps, float).tolist()
     gn, ge = float(goal_ned_m[0]), float(goal_ned_m[1])
     near, d, dist_target, u0, u1, ttc, slower, n_in = _plan_screen(
         P, V, R, float(params.disc_radius_m), pn, pe, vn, ve, gn, ge, float(g.sensing_range_m),
-        float(params.cruise_speed_mps), float(g.slowdown_time_s), vo, out)
+        float(params.cruise_speed_mps), float(g.slowdown_time_s), vo, heading_rad, out)
     U = np.array([u0, u1])
     if n_in == 0:
-        return [], None, math.inf, None, dist_target, U, ttc, slower, ([], [], [], [])
-    inside, speeds, seps, dcpa, tcpa = out.tolist()
+        return [], None, math.inf, None, dist_target, U, ttc, slower, ([], [], [], []), []
+    inside, speeds, seps, dcpa, tcpa, bearings = out.tolist()
     nid = obstacles[near].ident if near >= 0 else None   # (none nearer than inf: an infinite range and separation)
     if n_in == k:
         return (list(obstacles), nid, d, (P, V, R), dist_target, U, ttc, slower,
-                (speeds, seps, dcpa, tcpa))
+                (speeds, seps, dcpa, tcpa), bearings)
     idx = [i for i, f in enumerate(inside) if f]
     stacked = (P[idx], V[idx], R[idx])
     return ([obstacles[i] for i in idx], nid, d, stacked, dist_target, U, ttc, slower,
-            ([speeds[i] for i in idx], [seps[i] for i in idx], [dcpa[i] for i in idx], [tcpa[i] for i in idx]))
+            ([speeds[i] for i in idx], [seps[i] for i in idx], [dcpa[i] for i in idx], [tcpa[i] for i in idx]),
+            [bearings[i] for i in idx])
 
 
 @numba.njit(cache=True)
-def _plan_screen(P, V, R, own_R, pn, pe, vn, ve, gn, ge, rng, cruise, slowdown, vo, out):  # pragma: no cover
+def _plan_screen(P, V, R, own_R, pn, pe, vn, ve, gn, ge, rng, cruise, slowdown, vo, heading, out):  # pragma: no cover
     """plan_velocity's operations in their order, exact_hypot.hypot for math.hypot: the range screen and the
     nearest (its loop), the distance to the goal and U (supervisor.desired_velocity), the least time to contact
     over those in range at both velocities (_least_ttc), whether U judges risk (slower than U, velocity
-    obstacles), and per contact into out (5, k): in range (1.0), speed (ob.speed_mps), disc separation, dcpa and
-    tcpa on the velocity that judges risk (colregs.assess: its _cpa_xy). Returns (index of the nearest in range,
+    obstacles), and per contact into out (6, k): in range (1.0), speed (ob.speed_mps), disc separation, dcpa and
+    tcpa on the velocity that judges risk (colregs.assess: its _cpa_xy), bearing relative to heading
+    (colregs.relative_bearing_rad: atan2 and fmod are libm's in both). Returns (index of the nearest in range,
     its separation, distance to the goal, U north, U east, time to contact, U judges risk, how many in range)."""
     k = P.shape[0]
     near, d, n_in = -1, math.inf, 0
@@ -300,6 +304,11 @@ def _plan_screen(P, V, R, own_R, pn, pe, vn, ve, gn, ge, rng, cruise, slowdown, 
         out[0, i] = 1.0 if inside else 0.0
         out[1, i] = hypot(V[i, 0], V[i, 1])
         out[2, i] = sep
+        # geometry.wrap_pi (fmod is exact, whoever computes it; a NaN, where math.fmod raises too, goes to Python)
+        a = np.fmod(math.atan2(P[i, 1] - pe, P[i, 0] - pn) - heading + math.pi, 2.0 * math.pi)
+        if a <= 0.0:
+            a += 2.0 * math.pi
+        out[5, i] = a - math.pi
         if inside:
             n_in += 1
             if sep < d:
@@ -602,13 +611,15 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
     asked, radial, rules, cost = {}, set(), {}, {}
     contacts = plan.colregs_memory.contacts
     latched, roles, top = memory.sides.get, plan.roles.get, g.max_speed_mps
-    for ob in plan.obstacles:
+    bearing = plan.bearings    # (the fused plan's relative bearings, aligned with plan.obstacles)
+    for j, ob in enumerate(plan.obstacles):
         contact = contacts.get(ob.ident)
         if contact is None:  # no role held (most contacts when there are many): what _rule_side gives then
             asked[ob.ident], rules[ob.ident] = latched(ob.ident), _NO_ROLE_RULE
             continue
         side, stand_on, rule = _rule_side(roles(ob.ident, "none"), contact, ob, top)
-        if side is not None and abs(colregs.relative_bearing_rad(pos, heading_rad, ob.pos_ned_m)) > math.pi / 2:
+        if side is not None and abs(bearing[j] if bearing is not None and bearing[j] == bearing[j] else
+                                    colregs.relative_bearing_rad(pos, heading_rad, ob.pos_ned_m)) > math.pi / 2:
             side, rule = None, rule + " (contact abaft the beam: nearer edge)"
         if stand_on:
             radial.add(ob.ident)

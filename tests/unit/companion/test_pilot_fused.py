@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from companion import exact_hypot, pilot
+from companion.guidance import colregs
 from companion.obstacle import Obstacle
 from companion.pilot import PilotMemory, PilotParams, pilot_step, plan_velocity
 from companion.settings import load_settings
@@ -42,7 +43,7 @@ def _scene(rng, k, reach):
     return obs
 
 
-def _same_plan(a, b):
+def _same_plan(a, b, pos=None, heading=0.0):
     assert (a.mode, a.nearest_id, a.roles, a.margin_m, a.faster) == (b.mode, b.nearest_id, b.roles, b.margin_m, b.faster)
     assert [ob.ident for ob in a.obstacles] == [ob.ident for ob in b.obstacles]
     assert _bits([a.nearest_separation_m, a.time_to_contact_s]) == _bits([b.nearest_separation_m, b.time_to_contact_s])
@@ -53,6 +54,10 @@ def _same_plan(a, b):
     for i in ca:
         assert (ca[i].role, ca[i].acting, _bits([ca[i].since_s, ca[i].dcpa_at_start_m])) == (
             cb[i].role, cb[i].acting, _bits([cb[i].since_s, cb[i].dcpa_at_start_m]))
+    if a.bearings is not None:   # the fused plan's relative bearings: colregs.relative_bearing_rad's
+        want = [colregs.relative_bearing_rad(pos, heading, ob.pos_ned_m) for ob in a.obstacles]
+        assert _bits(a.bearings) == _bits(want)
+        assert all(b == b for b in a.bearings)
     assert (a.stacked is None) == (b.stacked is None)
     if a.stacked is not None:
         for x, y in zip(a.stacked, b.stacked):
@@ -87,8 +92,9 @@ def test_that_the_fused_plan_is_the_python_plan_to_the_bit_on_random_scenes(monk
             want = plan_velocity(params, mem, eta, vel, obs, goal, t)
             monkeypatch.setattr(pilot, "FUSED_PLAN", True)
             got = plan_velocity(params, mem, eta, vel, obs, goal, t)
-            _same_plan(got, want)
+            _same_plan(got, want, eta[:2], float(eta[2]))
             fused_used += bool(obs)
+            assert (got.bearings is not None) == bool(obs) and want.bearings is None
             mem = PilotMemory(want.mode, None, want.colregs_memory, {}, frozenset(), None,
                               frozenset(ob.ident for ob, f in zip(want.obstacles, want.faster or ()) if f))
             for ob in obs:   # everyone moves on a little
