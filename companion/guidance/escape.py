@@ -23,7 +23,8 @@ while its clearance is within ``hold_clearance_m`` of the largest (under AIS noi
 of a contact otherwise swapped with each report). With ``apart_later`` ([guidance] max_cpa_apart_later, off by
 default) and every candidate overlapping, ties in that largest clearance go first to the candidate clear again over
 the horizon's second half, and the hold must stay within its slack there too.
-Pure numpy; the pilot (companion/pilot.py) decides when to ask.
+numpy, with the tracks and the contacts' clearances compiled bit for bit where :data:`COMPILED` (issue 14:
+companion/guidance/escape_kernel.py); the pilot (companion/pilot.py) decides when to ask.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
+from companion.guidance import escape_kernel
 from companion.obstacle import Obstacle
 from companion.zones import is_zone_ident
 
@@ -54,7 +56,28 @@ def unicycle_tracks(pos_ned_m: np.ndarray, heading_rad: float, speed_mps: float,
                     t_s: np.ndarray) -> np.ndarray:
     """Own positions (M, K, 2) at times t_s (K,) (t_s[0] = 0, uniform steps) of M manoeuvres, each
     (course_change_rad (M,), target_speed_mps (M,), delay_s (M,)): hold for delay + lag, then turn by
-    the course change (the short way, its sign) at the envelope's rate and change speed at its rate."""
+    the course change (the short way, its sign) at the envelope's rate and change speed at its rate.
+    Compiled (companion/guidance/escape_kernel.py) where :data:`COMPILED`, :func:`_unicycle_tracks_numpy`'s bits."""
+    if COMPILED:
+        P = np.asarray(course_change_rad, float).ravel()
+        S = np.asarray(target_speed_mps, float).ravel()
+        D = np.asarray(delay_s, float).ravel()
+        t = np.asarray(t_s, float)
+        pos = np.asarray(pos_ned_m, float)
+        if len(P) == len(S) == len(D) and t.ndim == 1 and pos.shape == (2,):
+            dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+            out = np.empty((len(P), len(t), 2))
+            escape_kernel.tracks(float(pos[0]), float(pos[1]), float(heading_rad), float(speed_mps), P, S, D,
+                                 float(env.turn_rate_radps), float(env.accel_mps2), float(env.lag_s), t, dt, out)
+            return out
+    return _unicycle_tracks_numpy(pos_ned_m, heading_rad, speed_mps, course_change_rad, target_speed_mps, delay_s,
+                                  env, t_s)
+
+
+def _unicycle_tracks_numpy(pos_ned_m: np.ndarray, heading_rad: float, speed_mps: float,
+                           course_change_rad: np.ndarray, target_speed_mps: np.ndarray, delay_s: np.ndarray,
+                           env: Envelope, t_s: np.ndarray) -> np.ndarray:
+    """:func:`unicycle_tracks` in numpy (the reference the kernel reproduces, and the fallback)."""
     dt = float(t_s[1] - t_s[0]) if len(t_s) > 1 else 0.0
     P = np.asarray(course_change_rad, float).reshape(-1, 1)
     S = np.asarray(target_speed_mps, float).reshape(-1, 1)
@@ -79,7 +102,33 @@ def track_clearance_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: fl
 def track_clearances_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle],
                        from_index: int | None = 0) -> tuple[np.ndarray, np.ndarray | None]:
     """(:func:`track_clearance_m`, the same least over the times t_s[from_index:] only), each (M,); the second
-    None with ``from_index`` None (not asked: no second pass over the separations)."""
+    None with ``from_index`` None (not asked: no second pass over the separations). The contacts compiled
+    (companion/guidance/escape_kernel.py) where :data:`COMPILED`, :func:`_track_clearances_numpy`'s bits."""
+    K = len(t_s)
+    if COMPILED and tracks.ndim == 3 and tracks.shape[1:] == (K, 2) and K > 0 \
+            and (from_index is None or 0 <= from_index < K):
+        zones = [ob for ob in obstacles if is_zone_ident(ob.ident)]
+        contacts = [ob for ob in obstacles if not is_zone_ident(ob.ident)]
+        if zones:
+            worst, later = _track_clearances_numpy(tracks, t_s, own_disc_radius_m, zones, from_index)
+        else:
+            worst = np.full(tracks.shape[0], np.inf)
+            later = None if from_index is None else np.full(tracks.shape[0], np.inf)
+        if contacts:
+            escape_kernel.clearances(np.asarray(tracks, float), np.asarray(t_s, float), float(own_disc_radius_m),
+                                     np.array([ob.pos_ned_m for ob in contacts], float).reshape(-1, 2),
+                                     np.array([ob.vel_ned_mps for ob in contacts], float).reshape(-1, 2),
+                                     np.array([ob.disc_radius_m for ob in contacts], float),
+                                     -1 if from_index is None else int(from_index), worst,
+                                     worst if later is None else later)
+        return worst, later
+    return _track_clearances_numpy(tracks, t_s, own_disc_radius_m, obstacles, from_index)
+
+
+def _track_clearances_numpy(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: float,
+                            obstacles: Sequence[Obstacle], from_index: int | None = 0
+                            ) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`track_clearances_m` in numpy (the reference the kernel reproduces, and the fallback)."""
     worst = np.full(tracks.shape[0], np.inf)
     later = None if from_index is None else np.full(tracks.shape[0], np.inf)
     for ob in obstacles:
@@ -97,6 +146,46 @@ def track_clearances_m(tracks: np.ndarray, t_s: np.ndarray, own_disc_radius_m: f
         if later is not None:
             later = np.minimum(later, sep[:, from_index:].min(axis=1))
     return worst, later
+
+
+def _kernels_agree(scenes: int = 6, seed: int = 1417) -> bool:
+    """The compiled tracks and clearances give the numpy code's bits on random look-ahead scenes (the
+    escape's 147 candidates over 101 times, contacts near and far, with and without delays and the later half)."""
+    rng = np.random.default_rng(seed)
+    for i in range(scenes):
+        env = Envelope(float(rng.uniform(0.1, 0.5)), float(rng.uniform(0.05, 0.3)), float(rng.uniform(0.3, 1.0)),
+                       float(rng.choice([0.0, 1.5])))
+        m = int(rng.integers(1, 160))
+        t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+        P = rng.uniform(-math.pi, math.pi, m)
+        P[rng.random(m) < 0.1] = 0.0
+        S = rng.choice([0.0, env.top_speed_mps * 0.33, env.top_speed_mps], m)
+        D = np.zeros(m) if i % 2 else rng.uniform(0.0, 20.0, m)
+        args = (rng.normal(0.0, 30.0, 2), float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0.0, 1.0)),
+                P, S, D, env, t)
+        want = _unicycle_tracks_numpy(*args)
+        got = np.empty_like(want)
+        escape_kernel.tracks(float(args[0][0]), float(args[0][1]), args[1], args[2], P, S, D, env.turn_rate_radps,
+                             env.accel_mps2, env.lag_s, t, 0.5, got)
+        if not np.array_equal(want.view(np.int64), got.view(np.int64)):
+            return False
+        obs = [Obstacle(f"c{j}", rng.normal(0.0, 40.0, 2), rng.normal(0.0, 1.5, 2), float(rng.uniform(2.0, 9.0)),
+                        1.0) for j in range(int(rng.integers(1, 5)))]
+        for f in (None, len(t) // 2):
+            w0, l0 = _track_clearances_numpy(want, t, 3.5, obs, f)
+            w = np.full(m, np.inf)
+            lt = np.full(m, np.inf)
+            escape_kernel.clearances(want, t, 3.5, np.array([o.pos_ned_m for o in obs]),
+                                     np.array([o.vel_ned_mps for o in obs]), np.array([o.disc_radius_m for o in obs]),
+                                     -1 if f is None else f, w, lt)
+            if not np.array_equal(w0.view(np.int64), w.view(np.int64)) or \
+                    (f is not None and not np.array_equal(l0.view(np.int64), lt.view(np.int64))):
+                return False
+    return True
+
+
+#: the kernels answer (numpy's trig and hypot are libm's here, and the kernels reproduce the numpy code)
+COMPILED = escape_kernel.libm_agrees() and _kernels_agree()
 
 
 COURSE_STEP_DEG = 7.5
