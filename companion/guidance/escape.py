@@ -217,16 +217,14 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     speed = float(math.hypot(own_vel_ned_mps[0], own_vel_ned_mps[1]))
     courses = np.radians(np.arange(0.0, 360.0, COURSE_STEP_DEG))
     fr = np.array(SPEED_FRACTIONS) * env.top_speed_mps
-    C, S = np.meshgrid(courses, fr, indexing="ij")
-    C, S = list(C.ravel()), list(S.ravel())
-    C.append(heading_rad)
-    S.append(0.0)
+    C, S = [heading_rad], [0.0]            # after the grid (each course at every speed fraction): a stop,
     extra = [U] + ([np.asarray(previous, float)] if previous is not None else [])
     for v in extra:                        # U' and the last answer as they are (capped at the top speed)
         s = min(float(math.hypot(v[0], v[1])), env.top_speed_mps)
         C.append(math.atan2(v[1], v[0]) if s > 1e-9 else heading_rad)
         S.append(s)
-    C, S = np.array(C), np.array(S)
+    C = np.concatenate([np.repeat(courses, len(fr)), np.array(C, float)])
+    S = np.concatenate([np.tile(fr, len(courses)), np.array(S, float)])
     change = (C - heading_rad + math.pi) % (2.0 * math.pi) - math.pi
     t = np.arange(0.0, horizon_s + 1e-9, STEP_S)
     tracks = unicycle_tracks(np.asarray(own_pos_ned_m, float), heading_rad, speed, change, S, np.zeros(len(C)),
