@@ -245,6 +245,7 @@ DEFAULT_FIXES_REGRESSIONS = [
 # +3.13 with escape_out_of_path. Each case here runs with the 60 s warm-up (tools.campaign --ais-warmup 60).
 WARMUP_FIXES_REGRESSIONS = [
     ("fast", 10, 275, True),
+    ("fast", 11, 5956, True),    # the keys' own 10^4 proof (seed 11, session 17): strict xfail below
 ]
 
 
@@ -255,6 +256,9 @@ def _regression_id(case):
 
 # Broken by a later change, kept visible: strict, so fixing it turns the xfail into a failure to remove it here.
 KNOWN_BROKEN = {
+    ("fast", 11, 5956, True): "-0.201 with the keys on and off alike (the keys' 10^4 proof, seed 11, AIS noise, 60 s "
+                              "warm-up): ts1, a cooperating vessel on our companion, overlaps the non-cooperating "
+                              "ts2 at t = 211.5 s after 108 s in the emergency band, with no QP fallback",
     ("fast", 4, 1775, True): "-0.516 since the grown disc (companion.pilot._grown_discs, f9862e8): the cone on the "
                              "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA",
 }
@@ -292,8 +296,7 @@ def test_that_session_14s_opt_in_fixes_keep_their_cases_clear_and_arriving(famil
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES)
 
 
-@pytest.mark.parametrize("family,seed,index,noise", WARMUP_FIXES_REGRESSIONS,
-                         ids=[_regression_id(c) + "-warmup" for c in WARMUP_FIXES_REGRESSIONS])
+@pytest.mark.parametrize("family,seed,index,noise", _params(WARMUP_FIXES_REGRESSIONS))
 def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES, ais_warmup_s=60.0)
 
