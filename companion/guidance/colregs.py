@@ -421,17 +421,27 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         prior = memory.contacts.get(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
             continue  # past and clear: released
+        prior = _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
+                                separation, radii, act_time_s, own_max_speed_mps)
         if prior is None:
-            if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
-                continue
-            prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
-        if prior.role in ("stand_on", "overtaken") and not prior.acting:
-            if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
-                    prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
-                prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, acting=True)
+            continue
         kept[ob.ident] = prior
         roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
     return roles, ColregsMemory(kept)
+
+
+def _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa, separation, radii,
+                    act_time_s, own_max_speed_mps):
+    """A contact's role memory after this step (Rules 7 and 17), or None where no risk of collision starts."""
+    if prior is None:
+        if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
+            return None
+        prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
+    if prior.role in ("stand_on", "overtaken") and not prior.acting:
+        if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
+                prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
+            prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, acting=True)
+    return prior
 
 
 def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstacles, t_s, own_disc_radius_m,
@@ -448,14 +458,10 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
         prior = prior_of(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= clear:
             continue  # past and clear: released
+        prior = _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
+                                separation, radii, act_time_s, own_max_speed_mps)
         if prior is None:
-            if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
-                continue
-            prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
-        if prior.role in ("stand_on", "overtaken") and not prior.acting:
-            if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
-                    prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
-                prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, acting=True)
+            continue
         kept[ob.ident] = prior
         roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
     return roles, ColregsMemory(kept)
