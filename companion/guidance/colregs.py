@@ -413,12 +413,12 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         # each contact's components as plain floats once (ob.speed_mps, the separation and cpa on them)
         on, oe = float(ob.pos_ned_m[0]), float(ob.pos_ned_m[1])
         ovn, ove = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
-        if math.hypot(ovn, ove) < settings.static_speed_mps:
+        prior = memory.contacts.get(ob.ident)
+        if math.hypot(ovn, ove) < settings.static_speed_mps and prior is None:
             continue
         radii = own_disc_radius_m + ob.disc_radius_m
         separation = math.hypot(on - own_n, oe - own_e) - radii
         dcpa, tcpa = _cpa_xy(own_n, own_e, own_vn, own_ve, on, oe, ovn, ove)
-        prior = memory.contacts.get(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
             continue  # past and clear: released
         prior = _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
@@ -452,10 +452,10 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
     prior_of = memory.contacts.get
     for ob, speed, separation, dcpa, tcpa in zip(obstacles, *screened):
         roles[ob.ident] = "none"
-        if speed < static:
+        prior = prior_of(ob.ident)
+        if speed < static and prior is None:
             continue
         radii = own_disc_radius_m + ob.disc_radius_m
-        prior = prior_of(ob.ident)
         if prior is not None and tcpa <= 0.0 and separation >= clear:
             continue  # past and clear: released
         prior = _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
