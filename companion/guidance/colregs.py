@@ -6,7 +6,9 @@ U' of the same speed, so the QP's closest safe velocity follows the rules of the
 
 - :func:`assess` gives every moving contact a :data:`Role`, latched until the contact is past
   and clear (range opening and disc separation >= ``clear_separation_m``), so roles do not
-  flicker as the geometry changes during the manoeuvre. Static contacts get no role.
+  flicker as the geometry changes during the manoeuvre. Static contacts get no role, but a latched
+  role outlasts its contact slowing below ``static_speed_mps``: a vessel that stops is still a vessel,
+  and one AIS speed report far in the tail can read a moving one stopped (fast-11-05956).
 - :func:`manoeuvre` rotates U to starboard (clockwise from north, positive angles) for
   give-way (rules 15-16), head-on (rule 14) and a stand-on vessel whose own action Rule 17
   now allows; away from the overtaken vessel when overtaking (rule 13); not at all for

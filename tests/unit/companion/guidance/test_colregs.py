@@ -170,6 +170,39 @@ def test_that_a_role_is_held_across_small_geometry_changes_until_past_and_clear(
     assert released["x"] == "none" and "x" not in memory.contacts
 
 
+def _screened(own_pos, own_vel, contacts, own_disc=0.0):
+    """(speeds, disc separations, dcpa, tcpa) as pilot._plan_screen hands them to assess, by hand."""
+    cols = ([], [], [], [])
+    for c in contacts:
+        rel_p, rel_v = c.pos_ned_m - own_pos, c.vel_ned_mps - own_vel
+        tcpa = 0.0 if rel_v @ rel_v < 1e-12 else -float(rel_p @ rel_v) / float(rel_v @ rel_v)
+        radii = own_disc + c.disc_radius_m
+        for col, x in zip(cols, (math.hypot(*c.vel_ned_mps), math.hypot(*rel_p) - radii,
+                                 math.hypot(*(rel_p + tcpa * rel_v)) - radii, tcpa)):
+            col.append(x)
+    return cols
+
+
+@pytest.mark.parametrize("screened", [False, True], ids=["loop", "screened"])
+def test_that_a_latched_role_outlasts_a_contact_that_reads_stopped_until_past_and_clear(screened):
+    # a crosser from port (own stand-on), then one AIS speed report far in the tail reads it nearly stopped
+    # (fast-11-05956: 0.196 m/s read 0.016, below static_speed_mps): the vessel is still there, and so is its role
+    def look(c, t_s, memory, own=ORIGIN):
+        extra = {"screened": _screened(own, vel(0), [c])} if screened else {}
+        return assess(S, memory, own, vel(0), NORTH, [c], t_s, **extra)
+    roles, memory = look(contact("x", [10.0, -20.0], vel(90, 2.0)), 0.0, ColregsMemory())
+    assert roles["x"] == "stand_on"
+    stopped = contact("x", [10.0, -12.0], np.array([0.0, 0.3 * S.static_speed_mps]))
+    roles, memory = look(stopped, 4.0, memory)
+    assert roles["x"] == "stand_on" and "x" in memory.contacts
+    # a contact first seen at that speed is a static obstacle: no role, as before
+    fresh, _ = look(stopped, 4.0, ColregsMemory())
+    assert fresh["x"] == "none"
+    # past (own has run by it) and clear: released even though it still reads stopped
+    released, memory = look(stopped, 60.0, memory, own=np.array([40.0, 0.0]))
+    assert released["x"] == "none" and "x" not in memory.contacts
+
+
 def test_that_manoeuvre_turns_to_starboard_for_give_way_and_head_on_and_holds_for_stand_on():
     desired = vel(0, 1.2)
     cases = {"give_way": contact("c", [10.0, 20.0], vel(270, 2.0)),
