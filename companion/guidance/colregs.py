@@ -6,9 +6,10 @@ U' of the same speed, so the QP's closest safe velocity follows the rules of the
 
 - :func:`assess` gives every moving contact a :data:`Role`, latched until the contact is past
   and clear (range opening and disc separation >= ``clear_separation_m``), so roles do not
-  flicker as the geometry changes during the manoeuvre. Static contacts get no role, but a latched
-  role outlasts its contact slowing below ``static_speed_mps``: a vessel that stops is still a vessel,
-  and one AIS speed report far in the tail can read a moving one stopped (fast-11-05956).
+  flicker as the geometry changes during the manoeuvre. Static contacts get no role. A latched role
+  outlasts its contact reading slower than ``static_speed_mps`` for ``stopped_role_hold_s``: one AIS
+  speed report far in the tail can read a moving vessel stopped until the next report (fast-11-05956),
+  and a stop is believed once it has outlasted a few reports.
 - :func:`manoeuvre` rotates U to starboard (clockwise from north, positive angles) for
   give-way (rules 15-16), head-on (rule 14) and a stand-on vessel whose own action Rule 17
   now allows; away from the overtaken vessel when overtaking (rule 13); not at all for
@@ -62,6 +63,9 @@ class ColregsSettings:
     enabled: bool = spec(True, doc="false: U' = U, every role none")
     static_speed_mps: float = spec(0.05, unit="m/s", lo=0.0,
                                    doc="contacts slower than this are static obstacles: no role")
+    stopped_role_hold_s: float = spec(30.0, unit="s", lo=0.0,
+                                      doc="a contact with a latched role that reads slower than static_speed_mps "
+                                          "keeps the role this long (0: released at once)")
     head_on_half_angle_deg: float = spec(10.0, unit="deg", lo=0.0, hi=45.0,
                                          doc="rule 14: contact within this of own bow on a reciprocal course within this")
     overtaking_abaft_deg: float = spec(112.5, unit="deg", lo=90.0, hi=180.0,
@@ -94,12 +98,14 @@ class ColregsSettings:
 @dataclass(frozen=True, slots=True)
 class ContactMemory:
     """What assess remembers of one contact: the latched role, when it began (s), the CPA
-    distance (m, centre to centre) then, and whether Rule 17 own action has been taken."""
+    distance (m, centre to centre) then, whether Rule 17 own action has been taken, and since when (s)
+    the contact has read slower than static_speed_mps (None: it has not)."""
 
     role: Role
     since_s: float
     dcpa_at_start_m: float
     acting: bool = False
+    slow_since_s: float | None = None
 
 
 @fast_init
@@ -416,8 +422,11 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         on, oe = float(ob.pos_ned_m[0]), float(ob.pos_ned_m[1])
         ovn, ove = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
         prior = memory.contacts.get(ob.ident)
-        if math.hypot(ovn, ove) < settings.static_speed_mps and prior is None:
-            continue
+        slow = math.hypot(ovn, ove) < settings.static_speed_mps
+        if slow or (prior is not None and prior.slow_since_s is not None):
+            prior = _slow_memory(settings, prior, slow, t_s)
+            if slow and prior is None:
+                continue
         radii = own_disc_radius_m + ob.disc_radius_m
         separation = math.hypot(on - own_n, oe - own_e) - radii
         dcpa, tcpa = _cpa_xy(own_n, own_e, own_vn, own_ve, on, oe, ovn, ove)
@@ -442,7 +451,25 @@ def _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s,
     if prior.role in ("stand_on", "overtaken") and not prior.acting:
         if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
                 prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
-            prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, acting=True)
+            prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, True, prior.slow_since_s)
+    return prior
+
+
+def _slow_memory(settings, prior, slow, t_s):
+    """The memory of a contact after its speed check: ``prior`` (None: no role, it is static or new) with the
+    time it has read slower than static_speed_mps since; None where the latched role ends (a stop outlasted
+    stopped_role_hold_s) or a contact without one reads static."""
+    if not slow:
+        if prior is not None and prior.slow_since_s is not None:
+            return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, None)
+        return prior
+    if prior is None:
+        return None
+    since = t_s if prior.slow_since_s is None else prior.slow_since_s
+    if t_s - since >= settings.stopped_role_hold_s:
+        return None
+    if prior.slow_since_s is None:
+        return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, since)
     return prior
 
 
@@ -455,8 +482,11 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
     for ob, speed, separation, dcpa, tcpa in zip(obstacles, *screened):
         roles[ob.ident] = "none"
         prior = prior_of(ob.ident)
-        if speed < static and prior is None:
-            continue
+        slow = speed < static
+        if slow or (prior is not None and prior.slow_since_s is not None):
+            prior = _slow_memory(settings, prior, slow, t_s)
+            if slow and prior is None:
+                continue
         radii = own_disc_radius_m + ob.disc_radius_m
         if prior is not None and tcpa <= 0.0 and separation >= clear:
             continue  # past and clear: released

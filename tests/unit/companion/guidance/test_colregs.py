@@ -192,6 +192,7 @@ def test_that_a_latched_role_outlasts_a_contact_that_reads_stopped_until_past_an
         return assess(S, memory, own, vel(0), NORTH, [c], t_s, **extra)
     roles, memory = look(contact("x", [10.0, -20.0], vel(90, 2.0)), 0.0, ColregsMemory())
     assert roles["x"] == "stand_on"
+    first = memory
     stopped = contact("x", [10.0, -12.0], np.array([0.0, 0.3 * S.static_speed_mps]))
     roles, memory = look(stopped, 4.0, memory)
     assert roles["x"] == "stand_on" and "x" in memory.contacts
@@ -199,8 +200,22 @@ def test_that_a_latched_role_outlasts_a_contact_that_reads_stopped_until_past_an
     fresh, _ = look(stopped, 4.0, ColregsMemory())
     assert fresh["x"] == "none"
     # past (own has run by it) and clear: released even though it still reads stopped
-    released, memory = look(stopped, 60.0, memory, own=np.array([40.0, 0.0]))
-    assert released["x"] == "none" and "x" not in memory.contacts
+    released, _ = look(stopped, 10.0, memory, own=np.array([40.0, 0.0]))
+    assert released["x"] == "none"
+    # a stop that outlasts stopped_role_hold_s is believed: the role ends, and the contact is static
+    hold = S.stopped_role_hold_s
+    held, later = look(stopped, 4.0 + hold - 0.5, memory)
+    assert held["x"] == "stand_on"
+    gone, after = look(stopped, 4.0 + hold, later)
+    assert gone["x"] == "none" and "x" not in after.contacts
+    # moving again within the hold: the stop is forgotten, and the next one gets the whole hold again
+    moving, memory = look(contact("x", [10.0, -11.0], vel(90, 2.0)), 4.0 + hold - 0.2, later)
+    assert moving["x"] == "stand_on" and memory.contacts["x"].slow_since_s is None
+    again, memory = look(stopped, 4.0 + hold, memory)
+    assert again["x"] == "stand_on" and memory.contacts["x"].slow_since_s == 4.0 + hold
+    # with no hold, a slow reading releases the role at once (the paper's layer, and this code before)
+    none_held, _ = assess(ColregsSettings(stopped_role_hold_s=0.0), first, ORIGIN, vel(0), NORTH, [stopped], 4.0)
+    assert none_held["x"] == "none"
 
 
 def test_that_manoeuvre_turns_to_starboard_for_give_way_and_head_on_and_holds_for_stand_on():
