@@ -260,7 +260,7 @@ KNOWN_BROKEN = {
                               "warm-up): ts1, a cooperating vessel on our companion, overlaps the non-cooperating "
                               "ts2 at t = 211.5 s after 108 s in the emergency band, with no QP fallback. A tracking "
                               "error: two of ts2's speed reports read -2.8 and -3.8 sigma low, the track took ~90 % "
-                              "of each, ts2 seemed past and ts1 crossed its bow (README; +4.02 with "
+                              "of each, ts2 read stopped (a static contact: role ended) and ts1 crossed its bow (README; +4.02 with "
                               "tracking.disc_sigma_factor = 2.5, which costs arrivals elsewhere)",
     ("fast", 4, 1775, True): "-0.516 since the grown disc (companion.pilot._grown_discs, f9862e8): the cone on the "
                              "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA",
