@@ -7,9 +7,9 @@ U' of the same speed, so the QP's closest safe velocity follows the rules of the
 - :func:`assess` gives every moving contact a :data:`Role`, latched until the contact is past
   and clear (range opening and disc separation >= ``clear_separation_m``), so roles do not
   flicker as the geometry changes during the manoeuvre. Static contacts get no role. A latched role
-  outlasts its contact reading slower than ``static_speed_mps`` for ``stopped_role_hold_s``: one AIS
-  speed report far in the tail can read a moving vessel stopped until the next report (fast-11-05956),
-  and a stop is believed once it has outlasted a few reports.
+  outlasts its contact reading slower than ``static_speed_mps`` until a second reading (a new velocity,
+  that is a new report) confirms the stop, or for ``stopped_role_hold_s`` at most: one AIS speed report
+  far in the tail can read a moving vessel stopped until the next report (fast-11-05956).
 - :func:`manoeuvre` rotates U to starboard (clockwise from north, positive angles) for
   give-way (rules 15-16), head-on (rule 14) and a stand-on vessel whose own action Rule 17
   now allows; away from the overtaken vessel when overtaking (rule 13); not at all for
@@ -65,7 +65,8 @@ class ColregsSettings:
                                    doc="contacts slower than this are static obstacles: no role")
     stopped_role_hold_s: float = spec(30.0, unit="s", lo=0.0,
                                       doc="a contact with a latched role that reads slower than static_speed_mps "
-                                          "keeps the role this long (0: released at once)")
+                                          "keeps the role until a second reading confirms it, at most this long "
+                                          "(0: released at once)")
     head_on_half_angle_deg: float = spec(10.0, unit="deg", lo=0.0, hi=45.0,
                                          doc="rule 14: contact within this of own bow on a reciprocal course within this")
     overtaking_abaft_deg: float = spec(112.5, unit="deg", lo=90.0, hi=180.0,
@@ -99,13 +100,15 @@ class ColregsSettings:
 class ContactMemory:
     """What assess remembers of one contact: the latched role, when it began (s), the CPA
     distance (m, centre to centre) then, whether Rule 17 own action has been taken, and since when (s)
-    the contact has read slower than static_speed_mps (None: it has not)."""
+    the contact has read slower than static_speed_mps (None: it has not) with the velocity (NED, m/s) it read
+    then (a different one later is a second reading)."""
 
     role: Role
     since_s: float
     dcpa_at_start_m: float
     acting: bool = False
     slow_since_s: float | None = None
+    slow_vel_ned_mps: tuple[float, float] | None = None
 
 
 @fast_init
@@ -424,7 +427,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         prior = memory.contacts.get(ob.ident)
         slow = math.hypot(ovn, ove) < settings.static_speed_mps
         if slow or (prior is not None and prior.slow_since_s is not None):
-            prior = _slow_memory(settings, prior, slow, t_s)
+            prior = _slow_memory(settings, prior, slow, t_s, ovn, ove)
             if slow and prior is None:
                 continue
         radii = own_disc_radius_m + ob.disc_radius_m
@@ -451,25 +454,31 @@ def _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s,
     if prior.role in ("stand_on", "overtaken") and not prior.acting:
         if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
                 prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
-            prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, True, prior.slow_since_s)
+            prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, True, prior.slow_since_s,
+                                  prior.slow_vel_ned_mps)
     return prior
 
 
-def _slow_memory(settings, prior, slow, t_s):
-    """The memory of a contact after its speed check: ``prior`` (None: no role, it is static or new) with the
-    time it has read slower than static_speed_mps since; None where the latched role ends (a stop outlasted
-    stopped_role_hold_s) or a contact without one reads static."""
+_SAME_READING_MPS = 1e-9   # a track's velocity is constant between its reports (constant-velocity prediction)
+
+
+def _slow_memory(settings, prior, slow, t_s, vn, ve):
+    """The memory of a contact (velocity vn, ve m/s) after its speed check: ``prior`` (None: no role, it is
+    static or new) with when and at what velocity it first read slower than static_speed_mps; None where the
+    latched role ends (a second slow reading, or stopped_role_hold_s since the first) or a contact without one
+    reads static."""
     if not slow:
         if prior is not None and prior.slow_since_s is not None:
-            return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, None)
+            return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting)
         return prior
-    if prior is None:
-        return None
-    since = t_s if prior.slow_since_s is None else prior.slow_since_s
-    if t_s - since >= settings.stopped_role_hold_s:
+    if prior is None or settings.stopped_role_hold_s <= 0.0:
         return None
     if prior.slow_since_s is None:
-        return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, since)
+        return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, t_s, (vn, ve))
+    first_n, first_e = prior.slow_vel_ned_mps
+    if (t_s - prior.slow_since_s >= settings.stopped_role_hold_s
+            or abs(vn - first_n) > _SAME_READING_MPS or abs(ve - first_e) > _SAME_READING_MPS):
+        return None
     return prior
 
 
@@ -484,7 +493,7 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
         prior = prior_of(ob.ident)
         slow = speed < static
         if slow or (prior is not None and prior.slow_since_s is not None):
-            prior = _slow_memory(settings, prior, slow, t_s)
+            prior = _slow_memory(settings, prior, slow, t_s, float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1]))
             if slow and prior is None:
                 continue
         radii = own_disc_radius_m + ob.disc_radius_m

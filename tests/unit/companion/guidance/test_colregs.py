@@ -184,9 +184,10 @@ def _screened(own_pos, own_vel, contacts, own_disc=0.0):
 
 
 @pytest.mark.parametrize("screened", [False, True], ids=["loop", "screened"])
-def test_that_a_latched_role_outlasts_a_contact_that_reads_stopped_until_past_and_clear(screened):
+def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screened):
     # a crosser from port (own stand-on), then one AIS speed report far in the tail reads it nearly stopped
     # (fast-11-05956: 0.196 m/s read 0.016, below static_speed_mps): the vessel is still there, and so is its role
+    # until a second report says the same
     def look(c, t_s, memory, own=ORIGIN):
         extra = {"screened": _screened(own, vel(0), [c])} if screened else {}
         return assess(S, memory, own, vel(0), NORTH, [c], t_s, **extra)
@@ -202,7 +203,10 @@ def test_that_a_latched_role_outlasts_a_contact_that_reads_stopped_until_past_an
     # past (own has run by it) and clear: released even though it still reads stopped
     released, _ = look(stopped, 10.0, memory, own=np.array([40.0, 0.0]))
     assert released["x"] == "none"
-    # a stop that outlasts stopped_role_hold_s is believed: the role ends, and the contact is static
+    # a second reading (a new report: another velocity) that still reads it stopped confirms the stop
+    confirmed, after = look(contact("x", [10.0, -12.0], np.array([0.0, 0.2 * S.static_speed_mps])), 9.0, memory)
+    assert confirmed["x"] == "none" and "x" not in after.contacts
+    # a track silent after one slow report (its velocity unchanged) is believed after stopped_role_hold_s
     hold = S.stopped_role_hold_s
     held, later = look(stopped, 4.0 + hold - 0.5, memory)
     assert held["x"] == "stand_on"
