@@ -22,8 +22,9 @@ def compile_kernels() -> float:
     from companion.control.allocation import allocate, allocator
     from companion.control.feedback_linearization import ControlSettings, pd_feedback_linearization
     from companion.control.pd_allocation import pd_allocate, pd_allocate_via
-    from companion.guidance.avoidance import avoid_cones, redundant_cutoffs
-    from companion.guidance.colregs import _alteration_search, _manoeuvre_turn, _risk_screen
+    from companion.guidance.avoidance import _OCT, avoid_cones, redundant_cutoffs
+    from companion.guidance.cone_kernel import cone_qp_packed
+    from companion.guidance.colregs import _alteration_search, _manoeuvre_turn, _manoeuvre_turn_into, _risk_screen
     from companion.obstacle import Obstacle
     from companion.exact_hypot import hypot
     from companion.pilot import _least_ttc, _plan_screen
@@ -51,6 +52,8 @@ def compile_kernels() -> float:
     _risk_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 60.0, 3.0, 0.05)
     _manoeuvre_turn(0.3, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, P, V, R, np.ones(2, dtype=np.int64), 1.0, True, 0.26, 1.0,
                      0.09, 8, 60.0, 3.0, 6)
+    _manoeuvre_turn_into(np.empty(2), 0.3, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, P, V, R, np.ones(2, dtype=np.int64), 1.0, True,
+                         0.26, 1.0, 0.09, 8, 60.0, 3.0, 6)   # (manoeuvre's call)
     _least_ttc(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 0.2, 0.0)
     hypot(3.0, 4.0)
     _plan_screen(P, V, R, 1.0, 0.0, 0.0, 0.1, 0.0, 9.0, 0.0, 100.0, 0.3, 10.0, True, 0.2, np.empty((6, 2)))
@@ -59,6 +62,8 @@ def compile_kernels() -> float:
     near = Obstacle("w", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 1.0, 0.5)
     avoid_cones(np.array([0.3, 0.0]), np.zeros(2), 1.0, [near], sides={}, horizon_s=25.0, h_s=6.0, margin_m=0.3,
                 max_speed_mps=0.5, backend="planar")   # the planar QP and the compiled cone QP
+    cone_qp_packed(P, V, R, np.array([-1.0, -1.0, 0.01, 0.01, 0.0, 0.0]), 0.0, 0.0, 1.0, 0.3, 0.0, 25.0, 6.0, 0.3, 0.5,
+                   3, _OCT, np.empty(2), np.empty(6, np.int64))   # ... as the pilot calls it (pilot._cones_direct)
     solve_qp(np.eye(2), np.zeros(2), np.eye(2), -np.ones(2), np.ones(2), backend="planar")   # the pilot's own QPs
     _predicted_discs(np.zeros((1, 4)), np.zeros((1, 16)), np.zeros(1), np.zeros(1), 0.01, 2.0)   # the node's tracks, each cycle
     tracker = Tracker(TrackingSettings())     # each report's compiled Kalman gate and update (_gate_update)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
@@ -19,7 +20,9 @@ import numpy as np
 from companion.control.allocation import AllocationResult, Allocator
 from companion.control.feedback_linearization import via_point
 from companion.control.pd_allocation import pd_allocate, pd_allocate_via
+from companion.guidance import avoidance as cone_avoidance
 from companion.guidance import colregs
+from companion.guidance import cone_kernel
 from companion.guidance import escape as escape_lookahead
 from companion.guidance.avoidance import RULE_DEPARTURE_COST, AvoidanceResult, Side, avoid, avoid_cones
 from companion.guidance.risk import HullEnvelope, hull_envelope, time_to_contact_s
@@ -150,13 +153,14 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     """Mode (with hysteresis), U, the rule layer's U' and the obstacles in range."""
     g = params.settings.guidance
     pos = eta[:2]
+    heading = float(eta[2])
     many = len(obstacles) >= SCREEN_MIN_CONTACTS
     stacked = screened = bearings = None
     risk = g.trigger == "risk"
     vo = g.method == "velocity_obstacle"
     if obstacles and FUSED_PLAN:
         in_range, nid, d, stacked, dist_target, U, ttc, slower, screened, bearings = _plan_screen_fused(
-            params, pos, vel_ned_mps, obstacles, goal_ned_m, vo, float(eta[2]))
+            params, pos, vel_ned_mps, obstacles, goal_ned_m, vo, heading)
     elif many:
         in_range, nid, d, stacked = _in_range_many(params, pos, obstacles)
     else:
@@ -197,7 +201,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     if screened is None:
         slower = vo and math.hypot(vel_ned_mps[0], vel_ned_mps[1]) < math.hypot(U[0], U[1])
     risk_vel = U if slower else vel_ned_mps
-    roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, float(eta[2]),
+    roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, heading,
                                  in_range, t_s, own_disc_radius_m=params.disc_radius_m,
                                  act_time_s=params.band_time_s if risk else 0.0,
                                  own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked,
@@ -207,7 +211,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
         # the same planned motion judges whether a contact is past: two slowed vessels side by side move
         # nearly tangentially, and on their measured velocities the sign of tcpa followed every wobble,
         # toggling the bias each step (a cooperating pair eroded 0.35 m of separation that way, fast-3-00851)
-        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, risk_vel, float(eta[2]), in_range, roles,
+        U_biased = colregs.manoeuvre(params.settings.colregs, U, pos, risk_vel, heading, in_range, roles,
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=vo, stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
@@ -405,7 +409,8 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     """
     s = params.settings
     g = s.guidance
-    vel = body_to_ned(nu, float(eta[2]))
+    heading = float(eta[2])
+    vel = body_to_ned(nu, heading)
     if plan is None:
         plan = plan_velocity(params, memory, eta, vel, obstacles, goal_ned_m, t_s)
 
@@ -415,7 +420,7 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
     if chosen_vel_override is not None:
         V = np.asarray(chosen_vel_override, dtype=float)
     elif near and g.method == "velocity_obstacle":
-        avoidance, rules, unavoidable, sides = _avoid_cones(params, memory, plan, eta[:2], float(eta[2]))
+        avoidance, rules, unavoidable, sides = _avoid_cones(params, memory, plan, eta[:2], heading)
         if plan.mode in ("colregs", "emergency"):
             avoidance, rules, unavoidable, escape_vel, escape_fast = _escape_faster(
                 params, memory, plan, eta, vel, avoidance, rules, unavoidable)
@@ -488,8 +493,8 @@ def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latc
     if speeds is None:
         speeds = [math.hypot(vn, ve) for vn, ve in vel_ned_mps.tolist()]
     # the speed test first: most contacts are slower, and the zone test is skipped for them
-    return tuple(s > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
-                 for ob, s in zip(obstacles, speeds))
+    return tuple([s > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
+                  for ob, s in zip(obstacles, speeds)])
 
 
 def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, eta: np.ndarray, vel: np.ndarray,
@@ -628,6 +633,12 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
         else:
             asked[ob.ident] = latched(ob.ident)
         rules[ob.ident] = rule
+    k = len(plan.obstacles)
+    if (DIRECT_CONES and g.qp_backend == "planar" and cone_avoidance.COMPILED_CONES and plan.stacked is not None
+            and 0 < k < cone_avoidance.VECTOR_MIN_CONTACTS and len(rules) == k):   # (len(rules): idents unique)
+        direct = _cones_direct(params, memory, plan, pos, asked, radial, rules, cost)
+        if direct is not None:
+            return direct
     grow, stacked = _grown_discs(plan.obstacles, plan.stacked, g.h_s)
     cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
@@ -641,6 +652,54 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
     # latched: a held contact's, an asked one's, or one latched before (cone.sides names only plan.obstacles)
     sides = {i: sd for i, sd in cone.sides.items() if i in contacts or asked.get(i) is not None or i in memory.sides}
     return cone.result, rules, cone.unavoidable, sides
+
+
+# _avoid_cones with the planar backend and fewer than avoidance.VECTOR_MIN_CONTACTS contacts (unique idents): the
+# compiled cone QP called here (cone_kernel.cone_qp_packed: cone_qp on packed arrays), what _grown_discs, avoid_cones
+# and avoidance._avoid_cones_compiled do before and after it done in one pass (the same values, the same kernel, the
+# same records). Where the kernel does not answer (no velocity left, a tie), the general path below runs from scratch.
+DIRECT_CONES = True
+_SIDE_CODE = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
+_SIDE_NAME = ("port", "starboard")
+
+
+def _cones_direct(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, asked: dict,
+                  radial: set, rules: dict, cost: dict):
+    """_avoid_cones' (result, rules, unavoidable, latched sides) after its rules loop (asked, radial, rules, cost),
+    from one cone_kernel.cone_qp_packed call; None where it does not answer (status not optimal). ``rules`` is
+    updated."""
+    g = params.settings.guidance
+    h_s, cap, code, default = g.h_s, GROWTH_LEAD_CAP_M, _SIDE_CODE, cone_avoidance.DEFAULT_DEPARTURE_COST
+    obstacles = plan.obstacles
+    k = len(obstacles)
+    idents = [ob.ident for ob in obstacles]
+    sides_asked = [asked[i] for i in idents]
+    P, V, R = plan.stacked
+    if any([ob.disc_growth_mps > 0.0 for ob in obstacles]):   # _grown_discs' radii
+        R = np.array([ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap) if ob.disc_growth_mps > 0.0 else
+                      ob.disc_radius_m for ob in obstacles], dtype=float)
+    # avoidance._avoid_cones_compiled's arrays in one: side codes, departure costs, radial flags
+    per = np.array([code[sd] for sd in sides_asked] + [cost.get(i, default) for i in idents]
+                   + ([1.0 if i in radial else 0.0 for i in idents] if radial else [0.0] * k), dtype=float)
+    x, flags = np.empty(2), np.empty(3 * k, np.int64)
+    (own_n, own_e) = np.asarray(pos, float).tolist()
+    Un, Ue = np.asarray(plan.desired_vel_ned_mps, float).tolist()
+    t0 = time.perf_counter()
+    status, active = cone_kernel.cone_qp_packed(
+        P, V, R, per, own_n, own_e, float(params.disc_radius_m), Un, Ue, float(params.band_time_s), float(h_s),
+        float(plan.margin_m), float(g.max_speed_mps), cone_avoidance.MAX_SIDE_CHOICES, cone_avoidance._OCT, x, flags)
+    us = (time.perf_counter() - t0) * 1e6
+    if status != 0:
+        return None
+    names, contacts, held = _SIDE_NAME, plan.colregs_memory.contacts, memory.sides
+    sides = {}
+    f = flags.tolist()
+    for ident, sd, c, ch in zip(idents, sides_asked, f[:k], f[k:2 * k]):
+        if c >= 0 and (ident in contacts or sd is not None or ident in held):   # _avoid_cones' latched sides
+            sides[ident] = names[c]
+        if ch and sd is not None and names[c] != sd and ident in cost:         # departed from the rules' side
+            rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"
+    return AvoidanceResult(x, "optimal", False, active, us), rules, (), sides
 
 
 def contact_label(ident: str) -> str:

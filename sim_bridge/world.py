@@ -14,9 +14,11 @@ import numpy as np
 
 from companion.scenario import Scenario, ScenarioVessel
 from companion.geometry import body_to_ned, rotate
+from companion.records import fast_init
 from companion.vessel import VesselConfig, VesselModel, load_vessel, rk4_many, rk4_step
 
 
+@fast_init   # (built for every vessel at every world step: half the constructor's cost)
 @dataclass(frozen=True, slots=True, eq=False)
 class ShipState:
     """One vessel: eta = [north_m, east_m, heading_rad] (3,), nu = [u_mps, v_mps, r_radps] (3,)."""
@@ -38,6 +40,7 @@ class ShipState:
         return body_to_ned(self.nu, float(self.eta[2]))
 
 
+@fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class WorldState:
     t_s: float

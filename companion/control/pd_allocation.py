@@ -51,14 +51,26 @@ def pd_allocate_via(model: VesselModel, eta: np.ndarray, nu: np.ndarray, vel_ned
         return (eta_ref, *pd_allocate(model, eta, nu, eta_ref, omega_radps, settings, allocator, azimuth_prev_rad,
                                       warm=warm))
     t0 = time.perf_counter()
-    prev, start, pattern = _warm_start(allocator, azimuth_prev_rad, warm)
+    prev = np.asarray(azimuth_prev_rad, dtype=float)     # _warm_start's, inline
+    if prev.shape != (allocator.p,):
+        raise ValueError(f"azimuth_prev_rad must be ({allocator.p},), got {prev.shape}")
+    if warm is None or warm.sign_pattern < 0:
+        start, pattern = _NO_WARM, -1
+    else:
+        start, pattern = warm.multiplier, warm.sign_pattern
     lim = settings.tau_max
     eta_ref = np.empty(3)
-    out, ok, iterations, pattern = _pd_allocate_via(
-        model.coeffs, model.M, eta, nu, float(vel_ned_mps[0]), float(vel_ned_mps[1]), float(lead_s),
-        float(heading_hold_radius_m), eta_ref, float(omega_radps), float(settings.zeta), float(lim[0]),
-        float(lim[1]), float(lim[2]), _ZERO3, prev, start, pattern, *allocator._packed)
-    return (eta_ref, *_unpack(allocator, out, ok, iterations, pattern, t0))
+    out = np.empty(15 + 2 * allocator.p)    # tau_sat, tau_unsat, then _allocate_packed's out (2 p + 9)
+    vn, ve = np.asarray(vel_ned_mps, float).tolist()
+    ok, iterations, pattern = _pd_allocate_via_into(
+        out, model.coeffs, model.M, eta, nu, vn, ve, float(lead_s), float(heading_hold_radius_m), eta_ref,
+        float(omega_radps), float(settings.zeta), float(lim[0]), float(lim[1]), float(lim[2]), _ZERO3, prev, start,
+        pattern, *allocator._packed)
+    p = allocator.p     # _unpack's, inline
+    alloc = AllocationResult(out[6:6 + p], out[6 + p:6 + 2 * p], out[6 + 2 * p:9 + 2 * p], out[9 + 2 * p:12 + 2 * p],
+                             "optimal" if ok else "failed", iterations, (time.perf_counter() - t0) * 1e6,
+                             out[12 + 2 * p:], pattern)
+    return eta_ref, out[:3], out[3:6], alloc
 
 
 def _warm_start(allocator: Allocator, azimuth_prev_rad, warm):
@@ -83,14 +95,24 @@ def _pd_allocate(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zer
                  flat, r, m):  # pragma: no cover (compiled)
     """_pd_fl (zero3 for the three missing inputs), then _allocate_packed of its tau_sat: (out, ok, Newton steps,
     pattern), out = [tau_sat (3), tau_unsat (3), then _allocate_packed's out] in one array."""
+    out = np.empty(15 + 2 * (r + m))
+    ok, steps, pattern = _pd_allocate_into(out, coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zero3,
+                                           prev, warm, warm_pattern, idx, flat, r, m)
+    return out, ok, steps, pattern
+
+
+@numba.njit(cache=True)
+def _pd_allocate_into(out, coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zero3, prev, warm, warm_pattern,
+                      idx, flat, r, m):  # pragma: no cover (compiled)
+    """_pd_allocate with its out written into ``out`` (15 + 2 p,): (ok, Newton steps, pattern). numba boxes a
+    returned array for ~0.5-1 us, more than the caller's np.empty."""
     pd = _pd_fl(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zero3, zero3, zero3)
     tau = np.empty(3)
     tau[0], tau[1], tau[2] = pd[0], pd[1], pd[2]
     alloc, ok, steps, pattern = _allocate_packed(tau, prev, warm, warm_pattern, idx, flat, r, m)
-    out = np.empty(6 + alloc.shape[0])
     out[:6] = pd
     out[6:] = alloc
-    return out, ok, steps, pattern
+    return ok, steps, pattern
 
 
 @numba.njit(cache=True)
@@ -98,14 +120,24 @@ def _pd_allocate_via(coeffs, M, eta, nu, vn, ve, lead, hold, eta_ref, omega, zet
                      warm_pattern, idx, flat, r, m):  # pragma: no cover (compiled)
     """feedback_linearization.via_point into eta_ref (3,) (exact_hypot.hypot for math.hypot; atan2 is libm's in
     both), then _pd_allocate toward it."""
+    out = np.empty(15 + 2 * (r + m))
+    ok, steps, pattern = _pd_allocate_via_into(out, coeffs, M, eta, nu, vn, ve, lead, hold, eta_ref, omega, zeta, lim0,
+                                               lim1, lim2, zero3, prev, warm, warm_pattern, idx, flat, r, m)
+    return out, ok, steps, pattern
+
+
+@numba.njit(cache=True)
+def _pd_allocate_via_into(out, coeffs, M, eta, nu, vn, ve, lead, hold, eta_ref, omega, zeta, lim0, lim1, lim2, zero3,
+                          prev, warm, warm_pattern, idx, flat, r, m):  # pragma: no cover (compiled)
+    """_pd_allocate_via with its out written into ``out`` (as _pd_allocate_into): (ok, Newton steps, pattern)."""
     dn, de = lead * vn, lead * ve
     if hypot(dn, de) < hold:
         heading = eta[2]
     else:
         heading = math.atan2(de, dn)
     eta_ref[0], eta_ref[1], eta_ref[2] = eta[0] + dn, eta[1] + de, heading
-    return _pd_allocate(coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zero3, prev, warm, warm_pattern,
-                        idx, flat, r, m)
+    return _pd_allocate_into(out, coeffs, M, eta, nu, eta_ref, omega, zeta, lim0, lim1, lim2, zero3, prev, warm,
+                             warm_pattern, idx, flat, r, m)
 
 
 __all__ = ["pd_allocate", "pd_allocate_via"]

@@ -548,7 +548,8 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
     loop below then runs compiled (:func:`_manoeuvre_turn`, the same operations; a tie goes back to it).
     """
     desired = np.asarray(desired_vel_ned_mps, float)
-    if not settings.enabled or math.hypot(desired[0], desired[1]) < 1e-9:
+    d = desired.tolist()     # plain floats (the same values), not numpy scalars
+    if not settings.enabled or math.hypot(d[0], d[1]) < 1e-9:
         return desired.copy()
     own_pos = np.asarray(own_pos_ned_m, float)
     if stacked is not None and COMPILED_MANOEUVRE:
@@ -559,10 +560,11 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
         lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
         step = math.radians(settings.alteration_step_deg)
         P, V, R = stacked
-        turned, status = _manoeuvre_turn(
-            float(desired[0]), float(desired[1]), float(own_pos[0]), float(own_pos[1]), float(own_vel_ned_mps[0]),
-            float(own_vel_ned_mps[1]), float(own_heading_rad), P, V, R, np.array(codes, dtype=np.int64),
-            float(own_disc_radius_m), bool(slacken_for_port_crossers), lo, hi, step,
+        p, v = own_pos.tolist(), np.asarray(own_vel_ned_mps, float).tolist()
+        turned = np.empty(2)
+        status = _manoeuvre_turn_into(
+            turned, d[0], d[1], p[0], p[1], v[0], v[1], float(own_heading_rad), P, V, R,
+            np.array(codes, dtype=np.int64), float(own_disc_radius_m), bool(slacken_for_port_crossers), lo, hi, step,
             int(math.floor((hi - lo) / step + 1e-9)),
             float(settings.risk_tcpa_s), float(settings.risk_clearance_m), _REFINE_ITERATIONS)
         if status >= 0:
@@ -610,10 +612,20 @@ def _manoeuvre_turn(dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, code
     -1 undecided (a hypot within _HYPOT_TIE of its threshold, an alteration search tie, a non-finite
     input): the caller runs the Python loop."""
     out = np.empty(2)
+    status = _manoeuvre_turn_into(out, dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, codes, own_R, slacken,
+                                  lo, hi, step, n, risk_tcpa_s, risk_clearance_m, refine)
+    return out, status
+
+
+@numba.njit(cache=True)
+def _manoeuvre_turn_into(out, dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, codes, own_R, slacken, lo, hi,
+                         step, n, risk_tcpa_s, risk_clearance_m, refine):  # pragma: no cover (compiled)
+    """:func:`_manoeuvre_turn` with U' written into out (2,), the status returned (numba boxes a returned array for
+    ~0.5-1 us, more than the caller's np.empty)."""
     out[0], out[1] = dx, dy
     if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(own_n) and math.isfinite(own_e)
             and math.isfinite(own_vn) and math.isfinite(own_ve) and math.isfinite(heading)):
-        return out, -1
+        return -1
     have_stbd, best_stbd, least, count = False, 0.0, 0.0, 0
     for i in range(P.shape[0]):
         code = codes[i]
@@ -621,16 +633,16 @@ def _manoeuvre_turn(dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, code
             continue
         if not (math.isfinite(P[i, 0]) and math.isfinite(P[i, 1]) and math.isfinite(V[i, 0])
                 and math.isfinite(V[i, 1]) and math.isfinite(R[i])):
-            return out, -1
+            return -1
         # _past
         rel_n, rel_e = V[i, 0] - own_vn, V[i, 1] - own_ve
         h = math.hypot(rel_n, rel_e)
         if abs(h - _PAST_RELATIVE_SPEED_MPS) <= _HYPOT_TIE:
-            return out, -1
+            return -1
         if h < _PAST_RELATIVE_SPEED_MPS:
             own_speed = math.hypot(own_vn, own_ve)
             if abs(own_speed - _RUNNING_SPEED_MPS) <= _HYPOT_TIE:
-                return out, -1
+                return -1
             past = own_speed > _RUNNING_SPEED_MPS
         else:
             rx, ry = P[i, 0] - own_n, P[i, 1] - own_e          # cpa's tcpa
@@ -652,7 +664,7 @@ def _manoeuvre_turn(dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, code
         a, decided = _alteration_search(dx, dy, own_n, own_e, P[i, 0], P[i, 1], V[i, 0], V[i, 1], radii, side,
                                         astern, lo, hi, step, n, risk_tcpa_s, risk_clearance_m, refine)
         if not decided:
-            return out, -1
+            return -1
         if code == 4 and slacken and abs(a) >= hi - 1e-9 and bearing < 0.0:
             a = lo
         if a > 0.0 and (not have_stbd or a > best_stbd):
@@ -661,8 +673,8 @@ def _manoeuvre_turn(dx, dy, own_n, own_e, own_vn, own_ve, heading, P, V, R, code
             least = a
         count += 1
     if count == 0:
-        return out, 0
+        return 0
     angle = best_stbd if have_stbd else least
     co, si = math.cos(angle), math.sin(angle)       # geometry.rotate
     out[0], out[1] = co * dx - si * dy, si * dx + co * dy
-    return out, 1
+    return 1

@@ -243,3 +243,30 @@ def cone_qp(P, Vj, Rj, radial, asked, dep_cost, own_n, own_e, own_R, Un, Ue, hor
             if A_t[i, 0] * x[0] + A_t[i, 1] * x[1] - lo_t[i] < 1e-7:
                 active += 1
     return status, active
+
+
+@numba.njit(cache=True)
+def cone_qp_packed(P, Vj, Rj, per, own_n, own_e, own_R, Un, Ue, horizon_s, h_s, margin_m, max_speed_mps, max_choices,
+                   octagon, x, flags):  # pragma: no cover
+    """:func:`cone_qp` with its per-contact inputs and outputs packed (two arrays instead of six: each costs the
+    caller a numpy call). per (3k,) float: the side codes asked (k), the departure costs (k), radial (k, nonzero:
+    true); flags (3k,) int, filled: the kept side codes (k), changed (k, 0/1), threat (k, 0/1), as cone_qp's
+    side_out, changed_out and threat_out (left unset where it hands back early). Returns cone_qp's (status, active)."""
+    k = P.shape[0]
+    asked = np.empty(k, dtype=np.int64)
+    radial = np.empty(k, dtype=np.bool_)
+    dep_cost = np.empty(k)
+    for i in range(k):
+        asked[i] = int(per[i])
+        dep_cost[i] = per[k + i]
+        radial[i] = per[2 * k + i] != 0.0
+    side_out = np.zeros(k, dtype=np.int64)
+    changed = np.zeros(k, dtype=np.bool_)
+    threat = np.zeros(k, dtype=np.bool_)
+    status, active = cone_qp(P, Vj, Rj, radial, asked, dep_cost, own_n, own_e, own_R, Un, Ue, horizon_s, h_s, margin_m,
+                             max_speed_mps, max_choices, octagon, x, side_out, changed, threat)
+    for i in range(k):
+        flags[i] = side_out[i]
+        flags[k + i] = 1 if changed[i] else 0
+        flags[2 * k + i] = 1 if threat[i] else 0
+    return status, active

@@ -21,9 +21,11 @@ def test_that_after_compile_kernels_an_encounter_with_faster_traffic_compiles_no
 
 def test_that_signatures_sees_the_kernels_of_the_step():
     sig = signatures()
-    for name in ("companion.qp._planar_kernel", "companion.guidance.cone_kernel.cone_qp", "companion.pilot._least_ttc",
+    for name in ("companion.qp._planar_kernel", "companion.guidance.cone_kernel.cone_qp",
+                 "companion.guidance.cone_kernel.cone_qp_packed", "companion.pilot._least_ttc",
                  "companion.control.allocation._allocate_packed",
-                 "companion.control.pd_allocation._pd_allocate", "companion.vessel._rk4",
+                 "companion.control.pd_allocation._pd_allocate", "companion.control.pd_allocation._pd_allocate_via_into",
+                 "companion.guidance.colregs._manoeuvre_turn_into", "companion.vessel._rk4",
                  "companion.tracking._predicted_discs",
                  "companion.tracking._gate_update"):
         assert sig[name], name   # compiled by compile_kernels (the session's conftest called it)

@@ -56,3 +56,26 @@ def test_that_substeps_give_the_same_world_as_that_many_calls_in_a_row():
         assert a.t_s == b.t_s == c.t_s
     for sa, sc_ in zip(a.ships, c.ships):
         np.testing.assert_allclose(sa.eta, sc_.eta, atol=1e-12)
+
+
+def test_that_the_world_records_keep_their_signature_and_stay_frozen():
+    """ShipState and WorldState take records.fast_init's constructor: the same fields and signature, still frozen."""
+    import dataclasses
+    import inspect
+
+    import pytest
+
+    from sim_bridge.world import ShipState, WorldState
+
+    def params(fn):
+        return [(p.name, p.kind, p.default is inspect.Parameter.empty) for p in inspect.signature(fn).parameters.values()]
+    for cls in (ShipState, WorldState):
+        assert params(cls.__init__) == params(cls.__dataclass_init__), cls
+    s = ShipState("a", np.array([1.0, 2.0, 0.5]), np.array([0.3, 0.0, 0.0]), True, 3.5, 2.0)
+    w = WorldState(1.5, (s,))
+    assert (s.name, s.controlled, s.disc_radius_m, s.hull_radius_m, w.t_s, w.ships) == ("a", True, 3.5, 2.0, 1.5, (s,))
+    assert s.eta.tolist() == [1.0, 2.0, 0.5] and w.ship("a") is s
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.eta = np.zeros(3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        w.t_s = 2.0

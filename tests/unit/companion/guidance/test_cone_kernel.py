@@ -92,3 +92,37 @@ def test_other_backends_run_the_python_loop(monkeypatch):
     r = av.avoid_cones(np.array([0.3, 0.1]), np.zeros(2), 3.5, obs, sides={}, horizon_s=25.0, h_s=6.0, margin_m=0.3,
                        max_speed_mps=0.55, backend="daqp")
     assert r.result.status in ("optimal",) or r.result.fallback
+
+
+def test_the_packed_kernel_is_cone_qp_to_the_bit():
+    """cone_qp_packed (the pilot's call: per-contact inputs and outputs in two arrays) against cone_qp on random
+    problems: the same status, active count, V (bits), kept sides, changed edges and threat flags."""
+    seen = {0: 0, 1: 0, "changed": 0, "radial": 0}
+    for trial in range(1500):
+        obs = _scene(int(rng.integers(1, 12)), spread=float(rng.choice([12.0, 25.0])))
+        k = len(obs)
+        P = np.array([ob.pos_ned_m for ob in obs])
+        V = np.array([ob.vel_ned_mps for ob in obs])
+        R = rng.uniform(2.0, 5.0, k)
+        asked = rng.integers(-1, 2, k).astype(np.int64)
+        cost = rng.choice([0.0, 0.01, 0.04], k)
+        radial = rng.uniform(size=k) < 0.15
+        U = rng.uniform(-0.55, 0.55, 2)
+        own = rng.uniform(-1.0, 1.0, 2)
+        args = (own[0], own[1], 3.5, U[0], U[1], 25.0, 6.0, float(rng.choice([0.3, 1.0])), 0.55,
+                av.MAX_SIDE_CHOICES, av._OCT)
+        x, side, changed, threat = np.empty(2), np.empty(k, np.int64), np.empty(k, np.bool_), np.empty(k, np.bool_)
+        want = cone_kernel.cone_qp(P, V, R, radial, asked, cost, *args, x, side, changed, threat)
+        per = np.concatenate([asked.astype(float), cost, radial.astype(float)])
+        x2, flags = np.empty(2), np.empty(3 * k, np.int64)
+        got = cone_kernel.cone_qp_packed(P, V, R, per, *args, x2, flags)
+        assert got == want
+        seen[want[0] if want[0] in seen else 1] += 1
+        if want[0] == 0:
+            assert x2.view(np.int64).tolist() == x.view(np.int64).tolist()
+            assert flags[:k].tolist() == side.tolist()
+            assert flags[k:2 * k].tolist() == changed.astype(int).tolist()
+            assert flags[2 * k:].tolist() == threat.astype(int).tolist()
+            seen["changed"] += bool(changed.any())
+            seen["radial"] += bool(radial.any())
+    assert min(seen.values()) > 5, seen
