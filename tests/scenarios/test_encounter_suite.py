@@ -245,15 +245,15 @@ DEFAULT_FIXES_REGRESSIONS = [
 # +3.13 with escape_out_of_path. Each case here runs with the 60 s warm-up (tools.campaign --ais-warmup 60).
 WARMUP_FIXES_REGRESSIONS = [
     ("fast", 10, 275, True),
-    ("fast", 11, 5956, True),    # the keys' own 10^4 proof (seed 11, session 17): below
 ]
 # The keys' 10^4 proof's one overlap, keys on and off alike (-0.201): two of ts2's speed reports read -2.8 and -3.8
 # sigma low, the track took ~90 % of each and read ts2 stopped (0.016 m/s), a static contact had no role, and ts1
-# crossed its bow. A latched role now outlasts a stop for [colregs] stopped_role_hold_s (+0.144), with the keys too.
-# Run with the 60 s warm-up, keys off:
-WARMUP_DEFAULT_REGRESSIONS = [
+# crossed its bow. With the opt-in role hold ([colregs] stopped_role_hold_s = 30) the role outlasts that reading:
+# +0.144, keys off and on. Run with the 60 s warm-up; the default stays a strict xfail (KNOWN_BROKEN).
+STOPPED_ROLE_REGRESSIONS = [
     ("fast", 11, 5956, True),
 ]
+ROLE_HOLD = ("colregs.stopped_role_hold_s=30",)
 
 
 def _regression_id(case):
@@ -263,6 +263,9 @@ def _regression_id(case):
 
 # Broken by a later change, kept visible: strict, so fixing it turns the xfail into a failure to remove it here.
 KNOWN_BROKEN = {
+    ("fast", 11, 5956, True): "-0.201 with the default, keys on and off (the keys' 10^4 proof, seed 11, AIS noise, 60 s "
+                              "warm-up): two of ts2's speed reports read -2.8 and -3.8 sigma low, the track read ts2 "
+                              "stopped, its role ended and ts1 crossed its bow; +0.144 with the opt-in role hold",
     ("fast", 4, 1775, True): "-0.516 since the grown disc (companion.pilot._grown_discs, f9862e8): the cone on the "
                              "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA",
 }
@@ -305,9 +308,17 @@ def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES, ais_warmup_s=60.0)
 
 
-@pytest.mark.parametrize("family,seed,index,noise", _params(WARMUP_DEFAULT_REGRESSIONS))
-def test_that_a_contact_read_stopped_by_one_speed_report_keeps_its_role(family, seed, index, noise):
+@pytest.mark.parametrize("family,seed,index,noise", _params(STOPPED_ROLE_REGRESSIONS))
+def test_that_the_default_misses_a_contact_read_stopped_by_one_speed_report(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)
+
+
+@pytest.mark.parametrize("family,seed,index,noise", STOPPED_ROLE_REGRESSIONS,
+                         ids=[_regression_id(c) for c in STOPPED_ROLE_REGRESSIONS])
+@pytest.mark.parametrize("keys", [(), SESSION_14_FIXES], ids=["keys_off", "keys_on"])
+def test_that_the_role_hold_keeps_a_contact_read_stopped_by_one_speed_report_in_its_role(family, seed, index, noise,
+                                                                                         keys):
+    _run_campaign_case(family, seed, index, noise, ROLE_HOLD + tuple(keys), ais_warmup_s=60.0)
 
 
 @pytest.mark.slow

@@ -188,9 +188,11 @@ def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screene
     # a crosser from port (own stand-on), then one AIS speed report far in the tail reads it nearly stopped
     # (fast-11-05956: 0.196 m/s read 0.016, below static_speed_mps): the vessel is still there, and so is its role
     # until a second report says the same
+    held_settings = ColregsSettings(stopped_role_hold_s=30.0)   # opt-in
+
     def look(c, t_s, memory, own=ORIGIN):
         extra = {"screened": _screened(own, vel(0), [c])} if screened else {}
-        return assess(S, memory, own, vel(0), NORTH, [c], t_s, **extra)
+        return assess(held_settings, memory, own, vel(0), NORTH, [c], t_s, **extra)
     roles, memory = look(contact("x", [10.0, -20.0], vel(90, 2.0)), 0.0, ColregsMemory())
     assert roles["x"] == "stand_on"
     first = memory
@@ -207,7 +209,7 @@ def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screene
     confirmed, after = look(contact("x", [10.0, -12.0], np.array([0.0, 0.2 * S.static_speed_mps])), 9.0, memory)
     assert confirmed["x"] == "none" and "x" not in after.contacts
     # a track silent after one slow report (its velocity unchanged) is believed after stopped_role_hold_s
-    hold = S.stopped_role_hold_s
+    hold = held_settings.stopped_role_hold_s
     held, later = look(stopped, 4.0 + hold - 0.5, memory)
     assert held["x"] == "stand_on"
     gone, after = look(stopped, 4.0 + hold, later)
@@ -217,8 +219,8 @@ def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screene
     assert moving["x"] == "stand_on" and memory.contacts["x"].slow_since_s is None
     again, memory = look(stopped, 4.0 + hold, memory)
     assert again["x"] == "stand_on" and memory.contacts["x"].slow_since_s == 4.0 + hold
-    # with no hold, a slow reading releases the role at once (the paper's layer, and this code before)
-    none_held, _ = assess(ColregsSettings(stopped_role_hold_s=0.0), first, ORIGIN, vel(0), NORTH, [stopped], 4.0)
+    # with no hold (the default), a slow reading releases the role at once (the paper's layer)
+    none_held, _ = assess(S, first, ORIGIN, vel(0), NORTH, [stopped], 4.0)
     assert none_held["x"] == "none"
 
 
