@@ -30,7 +30,7 @@ def compile_kernels() -> float:
     from companion.pilot import _least_ttc, _plan_screen
     from companion.qp import solve_qp
     from companion.tracking import Report, Tracker, TrackingSettings, _predicted_discs, cog_sog_velocity
-    from companion.vessel import (VesselModel, coriolis_damping_force, load_vessel, rk4_many, rk4_step,
+    from companion.vessel import (VesselModel, coriolis_damping_force, load_vessel, rk4_many, rk4_many_into, rk4_step,
                                   state_derivative)
 
     vc = load_vessel("cybership2")
@@ -46,6 +46,8 @@ def compile_kernels() -> float:
     pd_allocate_via(model, z, z, z[:2], 0.5, 0.02, 1.0, ControlSettings(), allocator(vc.actuator, vc.allocation),
                     np.zeros(len(vc.actuator)))   # ... with the via point, where exact_hypot holds
     rk4_many(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05)
+    rk4_many_into(model.coeffs[None], model.M_inv[None], z[None], z[None], z[None], z[None], 0.05, z[None].copy(),
+                  z[None].copy())   # (the world's call)
     for side, astern in ((1, True), (-1, False)):
         _alteration_search(0.3, 0.0, 0.0, 0.0, 10.0, 3.0, -0.3, 0.0, 7.0, side, astern, 0.5, 1.5, 0.09, 11, 60.0, 3.0, 6)
     P, V, R = np.ones((2, 2)), np.zeros((2, 2)), np.ones(2)

@@ -214,9 +214,16 @@ def rk4_many(coeffs, M_inv, eta, nu, tau, b, dt):
     """
     n = eta.shape[0]
     eta_out, nu_out = np.empty((n, 3)), np.empty((n, 3))
-    for i in range(n):
-        _rk4(coeffs[i], M_inv[i], eta[i], nu[i], tau[i], b[i], dt, eta_out[i], nu_out[i])
+    rk4_many_into(coeffs, M_inv, eta, nu, tau, b, dt, eta_out, nu_out)
     return eta_out, nu_out
+
+
+@numba.njit(cache=True)
+def rk4_many_into(coeffs, M_inv, eta, nu, tau, b, dt, eta_out, nu_out):
+    """:func:`rk4_many` into eta_out, nu_out (N, 3), which may be eta and nu themselves (each vessel's state is read
+    whole before its new one is written): numba boxing the returned arrays costs ~1 us a call."""
+    for i in range(eta.shape[0]):
+        _rk4(coeffs[i], M_inv[i], eta[i], nu[i], tau[i], b[i], dt, eta_out[i], nu_out[i])
 
 
 def coriolis_matrix(h: Hydrodynamics, nu: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from companion.scenario import Scenario, ScenarioVessel
 from companion.geometry import body_to_ned, rotate
 from companion.records import fast_init
-from companion.vessel import VesselConfig, VesselModel, load_vessel, rk4_many, rk4_step
+from companion.vessel import VesselConfig, VesselModel, load_vessel, rk4_many_into, rk4_step
 
 
 @fast_init   # (built for every vessel at every world step: half the constructor's cost)
@@ -82,7 +82,7 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
     """Advance every vessel by ``dt_s``, ``substeps`` times (tau and b held); ``tau_body[name]`` (3,) for each
     controlled vessel (zero if absent).
 
-    All controlled vessels take one compiled RK4 call together (companion.vessel.rk4_many). ``substeps``
+    All controlled vessels take one compiled RK4 call together (companion.vessel.rk4_many_into). ``substeps``
     n gives the same numbers as n calls in a row (the same operations in the same order), for less
     Python per step.
     """
@@ -92,11 +92,12 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
         zero = np.zeros(3)
         names = [ships[i].name for i in ctrl]
         coeffs, M_inv = _stacked(models, names)
-        eta, nu = np.array([ships[i].eta for i in ctrl]), np.array([ships[i].nu for i in ctrl])
+        eta = np.array([ships[i].eta for i in ctrl], dtype=float)   # fresh float arrays, stepped in place below
+        nu = np.array([ships[i].nu for i in ctrl], dtype=float)
         tau = np.array([tau_body.get(n, zero) for n in names], dtype=float)
-        b = np.array([zero if b_ned is None else b_ned.get(n, zero) for n in names], dtype=float)
-        for _ in range(substeps):
-            eta, nu = rk4_many(coeffs, M_inv, eta, nu, tau, b, float(dt_s))
+        b = np.zeros((len(names), 3)) if b_ned is None else np.array([b_ned.get(n, zero) for n in names], dtype=float)
+        for _ in range(substeps):   # in place: the new states are these arrays' rows
+            rk4_many_into(coeffs, M_inv, eta, nu, tau, b, float(dt_s), eta, nu)
         for j, i in enumerate(ctrl):
             s = ships[i]
             ships[i] = ShipState(s.name, eta[j], nu[j], s.controlled, s.disc_radius_m, s.hull_radius_m)

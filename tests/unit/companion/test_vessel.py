@@ -115,3 +115,26 @@ def test_that_the_scalar_rk4_matches_the_matrix_form_of_eq_1():
         e1, n1 = rk4_step(MODEL, eta, nu, tau, dt, b)
         assert np.allclose(e1[:2], eta_ref[:2], atol=1e-12) and np.allclose(n1, nu_ref, atol=1e-12)
         assert wrap_pi(e1[2] - eta_ref[2]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_that_rk4_many_into_is_rk4_many_to_the_bit_also_in_place():
+    """The world steps its vessels in place (rk4_many_into with the outputs its inputs): the same bits as rk4_many's
+    fresh arrays and as rk4_step vessel by vessel, over random states, forces and currents."""
+    from companion.vessel import VesselModel, load_vessel, rk4_many, rk4_many_into
+    rng = np.random.default_rng(77)
+    m = VesselModel.from_config(load_vessel("cybership2"))
+    for n in (1, 2, 5):
+        co, Mi = np.array([m.coeffs] * n), np.array([m.M_inv] * n)
+        for _ in range(200):
+            eta = np.column_stack([rng.uniform(-50, 50, (n, 2)), rng.uniform(-3.2, 3.2, n)])
+            nu = rng.uniform(-0.6, 0.6, (n, 3))
+            tau, b = rng.uniform(-2, 2, (n, 3)), rng.uniform(-0.2, 0.2, (n, 3))
+            want_eta, want_nu = rk4_many(co, Mi, eta, nu, tau, b, 0.025)
+            for i in range(n):
+                one_eta, one_nu = rk4_step(m, eta[i], nu[i], tau[i], 0.025, b[i])
+                assert one_eta.view(np.int64).tolist() == want_eta[i].view(np.int64).tolist()
+                assert one_nu.view(np.int64).tolist() == want_nu[i].view(np.int64).tolist()
+            e, v = eta.copy(), nu.copy()
+            rk4_many_into(co, Mi, e, v, tau, b, 0.025, e, v)
+            assert e.view(np.int64).tolist() == want_eta.view(np.int64).tolist()
+            assert v.view(np.int64).tolist() == want_nu.view(np.int64).tolist()
