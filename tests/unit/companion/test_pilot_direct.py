@@ -10,19 +10,8 @@ import pytest
 
 from companion import pilot
 from companion.obstacle import Obstacle
-from companion.pilot import PilotMemory, PilotParams, pilot_step
-from companion.settings import load_settings
-from companion.vessel import load_vessel
-
-
-def _params(**guidance):
-    s = load_settings()
-    s = replace(s, guidance=replace(s.guidance, **guidance))
-    return PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
-
-
-def _bits(x):
-    return np.asarray(x, dtype=np.float64).view(np.int64).tolist()
+from companion.pilot import PilotMemory, pilot_step
+from tests.pilot_cases import bits, pilot_params
 
 
 def _same_avoidance(a, b):
@@ -31,8 +20,8 @@ def _same_avoidance(a, b):
         return
     assert (a.status, a.fallback, a.active_constraints, a.shore_first) == (b.status, b.fallback,
                                                                           b.active_constraints, b.shore_first)
-    assert _bits([a.violation_m]) == _bits([b.violation_m])
-    assert _bits(a.vel_ned_mps) == _bits(b.vel_ned_mps)
+    assert bits([a.violation_m]) == bits([b.violation_m])
+    assert bits(a.vel_ned_mps) == bits(b.vel_ned_mps)
 
 
 def _same(a, b, ma, mb):
@@ -41,14 +30,14 @@ def _same(a, b, ma, mb):
     assert list(a.rules) == list(b.rules)
     for f in ("desired_vel_ned_mps", "target_vel_ned_mps", "chosen_vel_ned_mps", "eta_ref", "tau_body",
               "tau_unsat_body"):
-        assert _bits(getattr(a, f)) == _bits(getattr(b, f)), f
+        assert bits(getattr(a, f)) == bits(getattr(b, f)), f
     _same_avoidance(a.avoidance, b.avoidance)
     assert list(ma.sides.items()) == list(mb.sides.items())       # latched sides, in the same order
     assert (ma.mode, ma.announced, ma.escape_fast) == (mb.mode, mb.announced, mb.escape_fast)
-    assert _bits(ma.azimuth_rad) == _bits(mb.azimuth_rad)
+    assert bits(ma.azimuth_rad) == bits(mb.azimuth_rad)
     assert (ma.escape_vel is None) == (mb.escape_vel is None)
     if ma.escape_vel is not None:
-        assert _bits(ma.escape_vel) == _bits(mb.escape_vel)
+        assert bits(ma.escape_vel) == bits(mb.escape_vel)
 
 
 def _scene(rng, k):
@@ -71,7 +60,7 @@ def _scene(rng, k):
 
 @pytest.mark.parametrize("guidance", [{}, {"max_cpa_apart_later": True}, {"sensing_range_m": 25.0}])
 def test_that_the_direct_cone_path_is_the_general_path_to_the_bit(monkeypatch, guidance):
-    params = _params(**guidance)
+    params = pilot_params(**guidance)
     rng = np.random.default_rng(1414 + len(str(guidance)))
     seen = {"direct": 0, "handed back": 0, "departed": 0, "stand on": 0, "grown": 0, "latched": 0}
     real = pilot._cones_direct
@@ -121,15 +110,15 @@ def test_that_the_general_path_runs_where_the_direct_one_does_not_apply(monkeypa
     many = [Obstacle(f"m{i}", np.array([9.0 + 3 * i, 1.0 + i]), np.array([-0.3, 0.0]), 3.5, 2.0) for i in range(12)]
     eta, nu, goal = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0, 0.0]), np.array([30.0, 0.0])
     monkeypatch.setattr(pilot, "_cones_direct", refuse)
-    for params, contacts in ((_params(qp_backend="daqp"), obs), (_params(), many)):
+    for params, contacts in ((pilot_params(qp_backend="daqp"), obs), (pilot_params(), many)):
         out, _m = pilot_step(params, PilotMemory(), eta, nu, contacts, goal, 0.0)
         assert out.avoidance is not None
     monkeypatch.setattr(pilot, "DIRECT_CONES", False)
-    assert pilot_step(_params(), PilotMemory(), eta, nu, obs, goal, 0.0)[0].avoidance is not None
+    assert pilot_step(pilot_params(), PilotMemory(), eta, nu, obs, goal, 0.0)[0].avoidance is not None
     monkeypatch.setattr(pilot, "DIRECT_CONES", True)
     from companion.guidance import avoidance
     monkeypatch.setattr(avoidance, "COMPILED_CONES", False)
-    assert pilot_step(_params(), PilotMemory(), eta, nu, obs, goal, 0.0)[0].avoidance is not None
+    assert pilot_step(pilot_params(), PilotMemory(), eta, nu, obs, goal, 0.0)[0].avoidance is not None
     monkeypatch.setattr(avoidance, "COMPILED_CONES", True)
     with pytest.raises(AssertionError, match="direct cone path ran"):
-        pilot_step(_params(), PilotMemory(), eta, nu, obs, goal, 0.0)
+        pilot_step(pilot_params(), PilotMemory(), eta, nu, obs, goal, 0.0)

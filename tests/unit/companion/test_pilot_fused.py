@@ -5,7 +5,6 @@ the bit: the kernel is the Python's operations in their order with CPython's own
 """
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,21 +12,10 @@ import pytest
 from companion import exact_hypot, pilot
 from companion.guidance import colregs
 from companion.obstacle import Obstacle
-from companion.pilot import PilotMemory, PilotParams, pilot_step, plan_velocity
-from companion.settings import load_settings
-from companion.vessel import load_vessel
+from companion.pilot import PilotMemory, pilot_step, plan_velocity
+from tests.pilot_cases import bits, pilot_params
 
 pytestmark = pytest.mark.skipif(not exact_hypot.EXACT, reason="this interpreter's math.hypot is not CPython 3.11's")
-
-
-def _params(**guidance):
-    s = load_settings()
-    s = replace(s, guidance=replace(s.guidance, **guidance))
-    return PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
-
-
-def _bits(x):
-    return np.asarray(x, dtype=np.float64).view(np.int64).tolist()
 
 
 def _scene(rng, k, reach):
@@ -46,22 +34,23 @@ def _scene(rng, k, reach):
 def _same_plan(a, b, pos=None, heading=0.0):
     assert (a.mode, a.nearest_id, a.roles, a.margin_m, a.faster) == (b.mode, b.nearest_id, b.roles, b.margin_m, b.faster)
     assert [ob.ident for ob in a.obstacles] == [ob.ident for ob in b.obstacles]
-    assert _bits([a.nearest_separation_m, a.time_to_contact_s]) == _bits([b.nearest_separation_m, b.time_to_contact_s])
-    assert _bits(a.target_vel_ned_mps) == _bits(b.target_vel_ned_mps)
-    assert _bits(a.desired_vel_ned_mps) == _bits(b.desired_vel_ned_mps)
+    assert bits([a.nearest_separation_m, a.time_to_contact_s]) == bits([b.nearest_separation_m, b.time_to_contact_s])
+    assert bits(a.target_vel_ned_mps) == bits(b.target_vel_ned_mps)
+    assert bits(a.desired_vel_ned_mps) == bits(b.desired_vel_ned_mps)
     ca, cb = a.colregs_memory.contacts, b.colregs_memory.contacts
     assert list(ca) == list(cb)
     for i in ca:
-        assert (ca[i].role, ca[i].acting, _bits([ca[i].since_s, ca[i].dcpa_at_start_m])) == (
-            cb[i].role, cb[i].acting, _bits([cb[i].since_s, cb[i].dcpa_at_start_m]))
+        assert (ca[i].role, ca[i].acting, bits([ca[i].since_s, ca[i].dcpa_at_start_m])) == (
+            cb[i].role, cb[i].acting, bits([cb[i].since_s, cb[i].dcpa_at_start_m]))
+        assert (ca[i].slow_since_s, ca[i].slow_vel_ned_mps) == (cb[i].slow_since_s, cb[i].slow_vel_ned_mps)
     if a.bearings is not None:   # the fused plan's relative bearings: colregs.relative_bearing_rad's
         want = [colregs.relative_bearing_rad(pos, heading, ob.pos_ned_m) for ob in a.obstacles]
-        assert _bits(a.bearings) == _bits(want)
+        assert bits(a.bearings) == bits(want)
         assert all(b == b for b in a.bearings)
     assert (a.stacked is None) == (b.stacked is None)
     if a.stacked is not None:
         for x, y in zip(a.stacked, b.stacked):
-            assert _bits(x) == _bits(y)
+            assert bits(x) == bits(y)
 
 
 def _same_out(a, b):
@@ -69,16 +58,20 @@ def _same_out(a, b):
         b.mode, b.nearest_id, b.roles, b.rules, b.unavoidable, b.messages)
     for f in ("desired_vel_ned_mps", "target_vel_ned_mps", "chosen_vel_ned_mps", "eta_ref", "tau_body",
               "tau_unsat_body"):
-        assert _bits(getattr(a, f)) == _bits(getattr(b, f)), f
-    assert _bits([a.nearest_separation_m, a.time_to_contact_s]) == _bits([b.nearest_separation_m, b.time_to_contact_s])
+        assert bits(getattr(a, f)) == bits(getattr(b, f)), f
+    assert bits([a.nearest_separation_m, a.time_to_contact_s]) == bits([b.nearest_separation_m, b.time_to_contact_s])
 
 
-@pytest.mark.parametrize("guidance", [{}, {"trigger": "distance"}, {"method": "paper"}, {"sensing_range_m": 25.0}])
+HOLD = {"colregs": {"stopped_role_hold_s": 30.0}}   # the opt-in role hold: contacts slowed below static keep roles
+
+
+@pytest.mark.parametrize("guidance", [{}, {"trigger": "distance"}, {"method": "paper"}, {"sensing_range_m": 25.0}, HOLD],
+                         ids=["default", "distance_trigger", "paper", "range_25", "role_hold"])
 def test_that_the_fused_plan_is_the_python_plan_to_the_bit_on_random_scenes(monkeypatch, guidance):
-    params = _params(**guidance)
+    params = pilot_params(**guidance)
     g = params.settings.guidance
     rng = np.random.default_rng(140 + len(str(guidance)))
-    fused_used = 0
+    fused_used = slow_held = 0
     for case in range(120):
         k = int(rng.choice([0, 1, 2, 3, 5, 8, 13, 20, 39, 40, 75, 200]))
         obs = _scene(rng, k, g.sensing_range_m)
@@ -99,11 +92,16 @@ def test_that_the_fused_plan_is_the_python_plan_to_the_bit_on_random_scenes(monk
                               frozenset(ob.ident for ob, f in zip(want.obstacles, want.faster or ()) if f))
             for ob in obs:   # everyone moves on a little
                 ob.pos_ned_m[:] = ob.pos_ned_m + 0.5 * ob.vel_ned_mps
+            if guidance is HOLD:   # every other contact reads nearly stopped from the second step on, then again
+                for ob in obs[::2]:
+                    ob.vel_ned_mps[:] = ob.vel_ned_mps * (0.02 if step == 0 else 0.5)
+                slow_held += sum(c.slow_since_s is not None for c in want.colregs_memory.contacts.values())
     assert fused_used > 200
+    assert guidance is not HOLD or slow_held > 20   # the hold's memory was compared, not only its absence
 
 
 def test_that_whole_steps_agree_to_the_bit_along_an_encounter(monkeypatch):
-    params = _params()
+    params = pilot_params()
     obs0 = [Obstacle("a", np.array([45.0, 2.0]), np.array([-0.3, 0.0]), 3.5, 2.0),
             Obstacle("b", np.array([30.0, 40.0]), np.array([0.0, -0.3]), 3.5, 2.0),
             Obstacle("c", np.array([-40.0, 0.5]), np.array([0.6, 0.0]), 3.5, 2.0)]   # faster than us, from astern
@@ -128,7 +126,7 @@ def test_that_whole_steps_agree_to_the_bit_along_an_encounter(monkeypatch):
 
 def test_that_the_python_plan_runs_where_the_hypot_check_failed(monkeypatch):
     """FUSED_PLAN false (exact_hypot.EXACT false at import): _plan_screen is not called and the answer is the same."""
-    params = _params()
+    params = pilot_params()
     obs = [Obstacle("a", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 3.5, 2.0)]
     eta, vel, goal = np.array([0.0, 0.0, 0.0]), np.array([0.3, 0.0]), np.array([30.0, 0.0])
     want = plan_velocity(params, PilotMemory(), eta, vel, obs, goal, 0.0)
