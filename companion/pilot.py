@@ -596,9 +596,7 @@ def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
         return None, stacked
     # each grown Obstacle built by its (fast_init) constructor, not dataclasses.replace (~2 us a contact), and the
     # stacked arrays from the caller's: the same positions and velocities, new radii
-    cap = GROWTH_LEAD_CAP_M
-    radii = [ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap) if ob.disc_growth_mps > 0.0 else ob.disc_radius_m
-             for ob in obstacles]
+    radii = _grown_radii(obstacles, h_s)
 
     def grow(ob: Obstacle, i: int) -> Obstacle:
         if not ob.disc_growth_mps > 0.0:
@@ -608,6 +606,18 @@ def _grown_discs(obstacles: Sequence[Obstacle], stacked, h_s: float):
 
     P, V, _R = stack_obstacles(obstacles) if stacked is None else stacked
     return grow, (P, V, np.array(radii, dtype=float))
+
+
+def _grown_radii(obstacles: Sequence[Obstacle], h_s: float) -> list[float]:
+    """Each obstacle's disc radius h_s later, R + min(h_s dR/dt, GROWTH_LEAD_CAP_M) (m; :func:`_grown_discs`)."""
+    cap = GROWTH_LEAD_CAP_M
+    return [ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap) if ob.disc_growth_mps > 0.0 else ob.disc_radius_m
+            for ob in obstacles]
+
+
+def _departure_rule(rule: str) -> str:
+    """The rule text of a contact whose cone side departed from the one its rule asked for."""
+    return "2(b): departure from the rules' side (" + rule.split(":")[0] + ")"
 
 
 def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, heading_rad: float):
@@ -646,7 +656,7 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
                        stacked=stacked, grow=grow, max_cpa_apart_later=g.max_cpa_apart_later)
     for ident in cone.departed:
         if ident in cost:
-            rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"
+            rules[ident] = _departure_rule(rules[ident])
     for ident in cone.unavoidable:
         rules[ident] = "2(b): no safe velocity, largest CPA"
     # latched: a held contact's, an asked one's, or one latched before (cone.sides names only plan.obstacles)
@@ -669,15 +679,14 @@ def _cones_direct(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, 
     from one cone_kernel.cone_qp_packed call; None where it does not answer (status not optimal). ``rules`` is
     updated."""
     g = params.settings.guidance
-    h_s, cap, code, default = g.h_s, GROWTH_LEAD_CAP_M, _SIDE_CODE, cone_avoidance.DEFAULT_DEPARTURE_COST
+    h_s, code, default = g.h_s, _SIDE_CODE, cone_avoidance.DEFAULT_DEPARTURE_COST
     obstacles = plan.obstacles
     k = len(obstacles)
     idents = [ob.ident for ob in obstacles]
     sides_asked = [asked[i] for i in idents]
     P, V, R = plan.stacked
     if any([ob.disc_growth_mps > 0.0 for ob in obstacles]):   # _grown_discs' radii
-        R = np.array([ob.disc_radius_m + min(h_s * ob.disc_growth_mps, cap) if ob.disc_growth_mps > 0.0 else
-                      ob.disc_radius_m for ob in obstacles], dtype=float)
+        R = np.array(_grown_radii(obstacles, h_s), dtype=float)
     # avoidance._avoid_cones_compiled's arrays in one: side codes, departure costs, radial flags
     per = np.array([code[sd] for sd in sides_asked] + [cost.get(i, default) for i in idents]
                    + ([1.0 if i in radial else 0.0 for i in idents] if radial else [0.0] * k), dtype=float)
@@ -698,7 +707,7 @@ def _cones_direct(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, 
         if c >= 0 and (ident in contacts or sd is not None or ident in held):   # _avoid_cones' latched sides
             sides[ident] = names[c]
         if ch and sd is not None and names[c] != sd and ident in cost:         # departed from the rules' side
-            rules[ident] = "2(b): departure from the rules' side (" + rules[ident].split(":")[0] + ")"
+            rules[ident] = _departure_rule(rules[ident])
     return AvoidanceResult(x, "optimal", False, active, us), rules, (), sides
 
 

@@ -51,13 +51,7 @@ def pd_allocate_via(model: VesselModel, eta: np.ndarray, nu: np.ndarray, vel_ned
         return (eta_ref, *pd_allocate(model, eta, nu, eta_ref, omega_radps, settings, allocator, azimuth_prev_rad,
                                       warm=warm))
     t0 = time.perf_counter()
-    prev = np.asarray(azimuth_prev_rad, dtype=float)     # _warm_start's, inline
-    if prev.shape != (allocator.p,):
-        raise ValueError(f"azimuth_prev_rad must be ({allocator.p},), got {prev.shape}")
-    if warm is None or warm.sign_pattern < 0:
-        start, pattern = _NO_WARM, -1
-    else:
-        start, pattern = warm.multiplier, warm.sign_pattern
+    prev, start, pattern = _warm_start(allocator, azimuth_prev_rad, warm)
     lim = settings.tau_max
     eta_ref = np.empty(3)
     out = np.empty(15 + 2 * allocator.p)    # tau_sat, tau_unsat, then _allocate_packed's out (2 p + 9)
@@ -66,11 +60,7 @@ def pd_allocate_via(model: VesselModel, eta: np.ndarray, nu: np.ndarray, vel_ned
         out, model.coeffs, model.M, eta, nu, vn, ve, float(lead_s), float(heading_hold_radius_m), eta_ref,
         float(omega_radps), float(settings.zeta), float(lim[0]), float(lim[1]), float(lim[2]), _ZERO3, prev, start,
         pattern, *allocator._packed)
-    p = allocator.p     # _unpack's, inline
-    alloc = AllocationResult(out[6:6 + p], out[6 + p:6 + 2 * p], out[6 + 2 * p:9 + 2 * p], out[9 + 2 * p:12 + 2 * p],
-                             "optimal" if ok else "failed", iterations, (time.perf_counter() - t0) * 1e6,
-                             out[12 + 2 * p:], pattern)
-    return eta_ref, out[:3], out[3:6], alloc
+    return (eta_ref, *_unpack(allocator, out, ok, iterations, pattern, t0))
 
 
 def _warm_start(allocator: Allocator, azimuth_prev_rad, warm):
