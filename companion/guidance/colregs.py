@@ -102,7 +102,7 @@ class ContactMemory:
     """What assess remembers of one contact: the latched role, when it began (s), the CPA
     distance (m, centre to centre) then, whether Rule 17 own action has been taken, and since when (s)
     the contact has read slower than static_speed_mps (None: it has not) with the velocity (NED, m/s) it read
-    then (a different one later is a second reading)."""
+    then (a different one later is a second reading), and its speed (m/s) when the role began."""
 
     role: Role
     since_s: float
@@ -110,6 +110,7 @@ class ContactMemory:
     acting: bool = False
     slow_since_s: float | None = None
     slow_vel_ned_mps: tuple[float, float] | None = None
+    start_speed_mps: float = math.inf
 
 
 @fast_init
@@ -451,16 +452,21 @@ def _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s,
     if prior is None:
         if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
             return None
-        prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa)
+        prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa,
+                              start_speed_mps=math.hypot(float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])))
     if prior.role in ("stand_on", "overtaken") and not prior.acting:
         if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
                 prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
             prior = ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, True, prior.slow_since_s,
-                                  prior.slow_vel_ned_mps)
+                                  prior.slow_vel_ned_mps, prior.start_speed_mps)
     return prior
 
 
 _SAME_READING_MPS = 1e-9   # a track's velocity is constant between its reports (constant-velocity prediction)
+# The hold is for a contact that read clearly underway when its role began: one whose speed hovers at the static
+# threshold (a drifter under AIS speed noise) reads slow every other report, and a held role kept own giving way to
+# it at 90 deg, 14 s in the emergency band and no arrival (tests/unit/tools/test_campaign.py's drifter at 0.05 m/s)
+_HOLD_MIN_START_FACTOR = 2.0
 
 
 def _slow_memory(settings, prior, slow, t_s, vn, ve):
@@ -470,12 +476,15 @@ def _slow_memory(settings, prior, slow, t_s, vn, ve):
     reads static."""
     if not slow:
         if prior is not None and prior.slow_since_s is not None:
-            return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting)
+            return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting,
+                                 start_speed_mps=prior.start_speed_mps)
         return prior
-    if prior is None or settings.stopped_role_hold_s <= 0.0:
+    if prior is None or settings.stopped_role_hold_s <= 0.0 \
+            or prior.start_speed_mps < _HOLD_MIN_START_FACTOR * settings.static_speed_mps:
         return None
     if prior.slow_since_s is None:
-        return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, t_s, (vn, ve))
+        return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting, t_s, (vn, ve),
+                             prior.start_speed_mps)
     first_n, first_e = prior.slow_vel_ned_mps
     if (t_s - prior.slow_since_s >= settings.stopped_role_hold_s
             or abs(vn - first_n) > _SAME_READING_MPS or abs(ve - first_e) > _SAME_READING_MPS):

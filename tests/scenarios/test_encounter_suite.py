@@ -321,6 +321,21 @@ def test_that_the_role_hold_keeps_a_contact_read_stopped_by_one_speed_report_in_
     _run_campaign_case(family, seed, index, noise, ROLE_HOLD + tuple(keys), ais_warmup_s=60.0)
 
 
+def test_that_the_role_hold_does_not_keep_own_giving_way_to_a_drifter_at_the_static_threshold():
+    # tests/tiny_campaign.py's drifter (0.05 m/s, static_speed_mps) 9 m abeam under the campaign's AIS noise reads
+    # slow every other report. Held from a role begun at that speed, the give-way role turned own 90 deg toward
+    # it: 14 s in the emergency band, path ratio 3.3, no arrival in 60 s. The hold is for a contact that read
+    # clearly underway (at least twice static_speed_mps) when its role began.
+    import zlib
+    from tests.tiny_campaign import tiny
+    spec = campaign.RunSpec("t0", "hold", campaign.settings_for(None, list(ROLE_HOLD)), "t0.toml", tiny("t0", 6.0),
+                            zlib.crc32(b"t0"))   # tools.campaign.plan's noise seed of t0 at --seed 0
+    row = campaign.run_one(spec)["row"]
+    assert not row["error"], row["error"]
+    assert row["arrived"] == 1 and row["min_separation_m"] >= 0.0
+    assert row["time_emergency_s"] == 0.0 and row["path_ratio"] < 1.2, (row["time_emergency_s"], row["path_ratio"])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("family,seed,index,noise", _params(PAST_REGRESSIONS + ESCAPE_REGRESSIONS
                                                              + NOISE_ESCAPE_REGRESSIONS + EARLY_BAND_REGRESSIONS

@@ -222,6 +222,14 @@ def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screene
     # with no hold (the default), a slow reading releases the role at once (the paper's layer)
     none_held, _ = assess(S, first, ORIGIN, vel(0), NORTH, [stopped], 4.0)
     assert none_held["x"] == "none"
+    # a role begun while the contact read barely underway (under twice static_speed_mps: a drifter whose speed
+    # hovers at the threshold under AIS speed noise) is not held: its slow reading ends the role at once
+    static = S.static_speed_mps
+    for start_speed, kept in ((1.9 * static, False), (2.1 * static, True)):
+        roles, memory = look(contact("x", [10.0, -10.0 * start_speed], vel(90, start_speed)), 0.0, ColregsMemory())
+        assert roles["x"] == "stand_on"
+        assert memory.contacts["x"].start_speed_mps == pytest.approx(start_speed)
+        assert look(stopped, 4.0, memory)[0]["x"] == ("stand_on" if kept else "none")
 
 
 def test_that_manoeuvre_turns_to_starboard_for_give_way_and_head_on_and_holds_for_stand_on():
