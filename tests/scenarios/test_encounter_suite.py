@@ -267,7 +267,8 @@ KNOWN_BROKEN = {
                               "warm-up): two of ts2's speed reports read -2.8 and -3.8 sigma low, the track read ts2 "
                               "stopped, its role ended and ts1 crossed its bow; +0.144 with the opt-in role hold",
     ("fast", 4, 1775, True): "-0.516 since the grown disc (companion.pilot._grown_discs, f9862e8): the cone on the "
-                             "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA",
+                             "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA; "
+                             "two of ts2's reports lost in a row (26 s unheard, the track's prediction 6 m off)",
 }
 
 
