@@ -8,7 +8,7 @@ U' of the same speed, so the QP's closest safe velocity follows the rules of the
   and clear (range opening and disc separation >= ``clear_separation_m``), so roles do not
   flicker as the geometry changes during the manoeuvre. Static contacts get no role. A latched role
   outlasts its contact reading slower than ``static_speed_mps`` until a second reading (a new velocity,
-  that is a new report) confirms the stop, or for ``stopped_role_hold_s`` at most (opt-in: 0 by default):
+  that is a new report) confirms the stop, or for ``stopped_role_hold_s`` at most (30 s by default; 0: the paper's layer):
   one AIS speed report far in the tail can read a moving vessel stopped until the next report
   (fast-11-05956).
 - :func:`manoeuvre` rotates U to starboard (clockwise from north, positive angles) for
@@ -64,10 +64,10 @@ class ColregsSettings:
     enabled: bool = spec(True, doc="false: U' = U, every role none")
     static_speed_mps: float = spec(0.05, unit="m/s", lo=0.0,
                                    doc="contacts slower than this are static obstacles: no role")
-    stopped_role_hold_s: float = spec(0.0, unit="s", lo=0.0,
+    stopped_role_hold_s: float = spec(30.0, unit="s", lo=0.0,
                                       doc="a contact with a latched role that reads slower than static_speed_mps "
                                           "keeps the role until a second reading confirms it, at most this long "
-                                          "(0: released at once; opt-in, README: Rule layer)")
+                                          "(0: released at once, the paper's layer; README: Rule layer)")
     head_on_half_angle_deg: float = spec(10.0, unit="deg", lo=0.0, hi=45.0,
                                          doc="rule 14: contact within this of own bow on a reciprocal course within this")
     overtaking_abaft_deg: float = spec(112.5, unit="deg", lo=90.0, hi=180.0,

@@ -248,12 +248,17 @@ WARMUP_FIXES_REGRESSIONS = [
 ]
 # The keys' 10^4 proof's one overlap, keys on and off alike (-0.201): two of ts2's speed reports read -2.8 and -3.8
 # sigma low, the track took ~90 % of each and read ts2 stopped (0.016 m/s), a static contact had no role, and ts1
-# crossed its bow. With the opt-in role hold ([colregs] stopped_role_hold_s = 30) the role outlasts that reading:
-# +0.144, keys off and on. Run with the 60 s warm-up; the default stays a strict xfail (KNOWN_BROKEN).
+# crossed its bow. With the role hold ([colregs] stopped_role_hold_s = 30, the default since session 19) the role
+# outlasts that reading: +0.144, keys off and on. Run with the 60 s warm-up; without the hold (0) it stays a strict
+# xfail (NO_HOLD_BROKEN).
 STOPPED_ROLE_REGRESSIONS = [
     ("fast", 11, 5956, True),
 ]
 ROLE_HOLD = ("colregs.stopped_role_hold_s=30",)
+NO_HOLD = ("colregs.stopped_role_hold_s=0",)
+NO_HOLD_BROKEN = ("-0.201 without the role hold, keys on and off (the keys' 10^4 proof, seed 11, AIS noise, 60 s "
+                  "warm-up): two of ts2's speed reports read -2.8 and -3.8 sigma low, the track read ts2 stopped, its "
+                  "role ended and ts1 crossed its bow; +0.144 with the hold (the default)")
 
 
 def _regression_id(case):
@@ -263,9 +268,6 @@ def _regression_id(case):
 
 # Broken by a later change, kept visible: strict, so fixing it turns the xfail into a failure to remove it here.
 KNOWN_BROKEN = {
-    ("fast", 11, 5956, True): "-0.201 with the default, keys on and off (the keys' 10^4 proof, seed 11, AIS noise, 60 s "
-                              "warm-up): two of ts2's speed reports read -2.8 and -3.8 sigma low, the track read ts2 "
-                              "stopped, its role ended and ts1 crossed its bow; +0.144 with the opt-in role hold",
     ("fast", 4, 1775, True): "-0.516 since the grown disc (companion.pilot._grown_discs, f9862e8): the cone on the "
                              "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA; "
                              "two of ts2's reports lost in a row (26 s unheard, the track's prediction 6 m off)",
@@ -309,9 +311,12 @@ def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES, ais_warmup_s=60.0)
 
 
-@pytest.mark.parametrize("family,seed,index,noise", _params(STOPPED_ROLE_REGRESSIONS))
-def test_that_the_default_misses_a_contact_read_stopped_by_one_speed_report(family, seed, index, noise):
-    _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)
+@pytest.mark.parametrize("family,seed,index,noise",
+                         [pytest.param(*c, id=_regression_id(c), marks=pytest.mark.xfail(strict=True,
+                                                                                         reason=NO_HOLD_BROKEN))
+                          for c in STOPPED_ROLE_REGRESSIONS])
+def test_that_without_the_role_hold_a_contact_read_stopped_by_one_speed_report_is_missed(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise, NO_HOLD, ais_warmup_s=60.0)
 
 
 @pytest.mark.parametrize("family,seed,index,noise", STOPPED_ROLE_REGRESSIONS,
@@ -319,7 +324,7 @@ def test_that_the_default_misses_a_contact_read_stopped_by_one_speed_report(fami
 @pytest.mark.parametrize("keys", [(), SESSION_14_FIXES], ids=["keys_off", "keys_on"])
 def test_that_the_role_hold_keeps_a_contact_read_stopped_by_one_speed_report_in_its_role(family, seed, index, noise,
                                                                                          keys):
-    _run_campaign_case(family, seed, index, noise, ROLE_HOLD + tuple(keys), ais_warmup_s=60.0)
+    _run_campaign_case(family, seed, index, noise, tuple(keys), ais_warmup_s=60.0)   # the default: the hold
 
 
 def test_that_the_role_hold_does_not_keep_own_giving_way_to_a_drifter_at_the_static_threshold():

@@ -62,11 +62,13 @@ def _same_out(a, b):
     assert bits([a.nearest_separation_m, a.time_to_contact_s]) == bits([b.nearest_separation_m, b.time_to_contact_s])
 
 
-HOLD = {"colregs": {"stopped_role_hold_s": 30.0}}   # the opt-in role hold: contacts slowed below static keep roles
+HOLD = {"colregs": {"stopped_role_hold_s": 30.0}}   # the role hold (the default): contacts slowed below static keep roles
+NO_HOLD = {"colregs": {"stopped_role_hold_s": 0.0}}  # without it (the paper's layer): they lose them at once
 
 
-@pytest.mark.parametrize("guidance", [{}, {"trigger": "distance"}, {"method": "paper"}, {"sensing_range_m": 25.0}, HOLD],
-                         ids=["default", "distance_trigger", "paper", "range_25", "role_hold"])
+@pytest.mark.parametrize("guidance", [{}, {"trigger": "distance"}, {"method": "paper"}, {"sensing_range_m": 25.0}, HOLD,
+                                      NO_HOLD],
+                         ids=["default", "distance_trigger", "paper", "range_25", "role_hold", "no_role_hold"])
 def test_that_the_fused_plan_is_the_python_plan_to_the_bit_on_random_scenes(monkeypatch, guidance):
     params = pilot_params(**guidance)
     g = params.settings.guidance
@@ -92,7 +94,7 @@ def test_that_the_fused_plan_is_the_python_plan_to_the_bit_on_random_scenes(monk
                               frozenset(ob.ident for ob, f in zip(want.obstacles, want.faster or ()) if f))
             for ob in obs:   # everyone moves on a little
                 ob.pos_ned_m[:] = ob.pos_ned_m + 0.5 * ob.vel_ned_mps
-            if guidance is HOLD:   # every other contact reads nearly stopped from the second step on, then again
+            if guidance is HOLD or guidance is NO_HOLD:   # every other contact reads nearly stopped from the second step on, then again
                 for ob in obs[::2]:
                     ob.vel_ned_mps[:] = ob.vel_ned_mps * (0.02 if step == 0 else 0.5)
                 slow_held += sum(c.slow_since_s is not None for c in want.colregs_memory.contacts.values())

@@ -188,7 +188,8 @@ def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screene
     # a crosser from port (own stand-on), then one AIS speed report far in the tail reads it nearly stopped
     # (fast-11-05956: 0.196 m/s read 0.016, below static_speed_mps): the vessel is still there, and so is its role
     # until a second report says the same
-    held_settings = ColregsSettings(stopped_role_hold_s=30.0)   # opt-in
+    held_settings = ColregsSettings(stopped_role_hold_s=30.0)   # the default
+    assert held_settings == S
 
     def look(c, t_s, memory, own=ORIGIN):
         extra = {"screened": _screened(own, vel(0), [c])} if screened else {}
@@ -219,8 +220,8 @@ def test_that_a_latched_role_outlasts_one_reading_of_its_contact_stopped(screene
     assert moving["x"] == "stand_on" and memory.contacts["x"].slow_since_s is None
     again, memory = look(stopped, 4.0 + hold, memory)
     assert again["x"] == "stand_on" and memory.contacts["x"].slow_since_s == 4.0 + hold
-    # with no hold (the default), a slow reading releases the role at once (the paper's layer)
-    none_held, _ = assess(S, first, ORIGIN, vel(0), NORTH, [stopped], 4.0)
+    # with no hold (0), a slow reading releases the role at once (the paper's layer)
+    none_held, _ = assess(ColregsSettings(stopped_role_hold_s=0.0), first, ORIGIN, vel(0), NORTH, [stopped], 4.0)
     assert none_held["x"] == "none"
     # a role begun while the contact read barely underway (under twice static_speed_mps: a drifter whose speed
     # hovers at the threshold under AIS speed noise) is not held: its slow reading ends the role at once
