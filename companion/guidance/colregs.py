@@ -427,7 +427,8 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         on, oe = float(ob.pos_ned_m[0]), float(ob.pos_ned_m[1])
         ovn, ove = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
         prior = memory.contacts.get(ob.ident)
-        slow = math.hypot(ovn, ove) < settings.static_speed_mps
+        speed = math.hypot(ovn, ove)
+        slow = speed < settings.static_speed_mps
         if slow or (prior is not None and prior.slow_since_s is not None):
             prior = _slow_memory(settings, prior, slow, t_s, ovn, ove)
             if slow and prior is None:
@@ -437,7 +438,7 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
         dcpa, tcpa = _cpa_xy(own_n, own_e, own_vn, own_ve, on, oe, ovn, ove)
         if prior is not None and tcpa <= 0.0 and separation >= settings.clear_separation_m:
             continue  # past and clear: released
-        prior = _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
+        prior = _contact_memory(settings, prior, ob, speed, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
                                 separation, radii, act_time_s, own_max_speed_mps)
         if prior is None:
             continue
@@ -446,14 +447,15 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     return roles, ColregsMemory(kept)
 
 
-def _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa, separation, radii,
-                    act_time_s, own_max_speed_mps):
-    """A contact's role memory after this step (Rules 7 and 17), or None where no risk of collision starts."""
+def _contact_memory(settings, prior, ob, speed_mps, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa, separation,
+                    radii, act_time_s, own_max_speed_mps):
+    """A contact's role memory after this step (Rules 7 and 17), or None where no risk of collision starts
+    (``speed_mps``: the contact's, as the caller's speed check read it)."""
     if prior is None:
         if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):  # rule_7_risk_of_collision on the CPA above
             return None
         prior = ContactMemory(_classify(settings, own_pos, own_vel, own_heading_rad, ob), t_s, dcpa,
-                              start_speed_mps=math.hypot(float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])))
+                              start_speed_mps=speed_mps)
     if prior.role in ("stand_on", "overtaken") and not prior.acting:
         if rule_17_stand_on(settings, prior, dcpa, separation, t_s) or rule_17_act_in_time(
                 prior.role, own_pos, own_vel, ob, radii, act_time_s, own_max_speed_mps):
@@ -465,15 +467,15 @@ def _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s,
 _SAME_READING_MPS = 1e-9   # a track's velocity is constant between its reports (constant-velocity prediction)
 # The hold is for a contact that read clearly underway when its role began: one whose speed hovers at the static
 # threshold (a drifter under AIS speed noise) reads slow every other report, and a held role kept own giving way to
-# it at 90 deg, 14 s in the emergency band and no arrival (tests/unit/tools/test_campaign.py's drifter at 0.05 m/s)
+# it at 90 deg, 14 s in the emergency band and no arrival (tests/tiny_campaign.py's drifter at 0.05 m/s)
 _HOLD_MIN_START_FACTOR = 2.0
 
 
 def _slow_memory(settings, prior, slow, t_s, vn, ve):
     """The memory of a contact (velocity vn, ve m/s) after its speed check: ``prior`` (None: no role, it is
     static or new) with when and at what velocity it first read slower than static_speed_mps; None where the
-    latched role ends (a second slow reading, or stopped_role_hold_s since the first) or a contact without one
-    reads static."""
+    latched role ends (a second slow reading, or stopped_role_hold_s since the first, or a role begun at under
+    _HOLD_MIN_START_FACTOR x static_speed_mps) or a contact without one reads static."""
     if not slow:
         if prior is not None and prior.slow_since_s is not None:
             return ContactMemory(prior.role, prior.since_s, prior.dcpa_at_start_m, prior.acting,
@@ -509,7 +511,7 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
         radii = own_disc_radius_m + ob.disc_radius_m
         if prior is not None and tcpa <= 0.0 and separation >= clear:
             continue  # past and clear: released
-        prior = _contact_memory(settings, prior, ob, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
+        prior = _contact_memory(settings, prior, ob, speed, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
                                 separation, radii, act_time_s, own_max_speed_mps)
         if prior is None:
             continue

@@ -94,7 +94,8 @@ def test_that_the_fused_plan_is_the_python_plan_to_the_bit_on_random_scenes(monk
                               frozenset(ob.ident for ob, f in zip(want.obstacles, want.faster or ()) if f))
             for ob in obs:   # everyone moves on a little
                 ob.pos_ned_m[:] = ob.pos_ned_m + 0.5 * ob.vel_ned_mps
-            if guidance is HOLD or guidance is NO_HOLD:   # every other contact reads nearly stopped from the second step on, then again
+            if guidance is HOLD or guidance is NO_HOLD:
+                # every other contact reads nearly stopped from the second step on, then again
                 for ob in obs[::2]:
                     ob.vel_ned_mps[:] = ob.vel_ned_mps * (0.02 if step == 0 else 0.5)
                 slow_held += sum(c.slow_since_s is not None for c in want.colregs_memory.contacts.values())
