@@ -22,7 +22,14 @@ def rotate(x: float, y: float, angle_rad: float) -> tuple[float, float]:
 
 def body_to_ned(vec_body: np.ndarray, heading_rad: float) -> np.ndarray:
     """(2,) NED components of the body vector vec_body (2,) [forward, starboard] at heading_rad."""
-    return np.array(rotate(float(vec_body[0]), float(vec_body[1]), heading_rad))
+    # rotate's operations, inline and filled into np.empty: a fifth cheaper than np.array of rotate's tuple (asked
+    # once a pilot step and once a vessel a world step)
+    x, y = float(vec_body[0]), float(vec_body[1])
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    out = np.empty(2)
+    out[0] = c * x - s * y
+    out[1] = s * x + c * y
+    return out
 
 
 def ned_to_body(vec_ned: np.ndarray, heading_rad: float) -> np.ndarray:

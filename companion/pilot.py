@@ -32,7 +32,7 @@ from companion.obstacle import Obstacle, disc_separation_m
 from companion.zones import is_zone_ident
 from companion.settings import CompanionSettings
 from companion.vessel import VesselConfig, VesselModel
-from companion.records import fast_init
+from companion.records import fast_init, fast_new
 from companion import exact_hypot
 from companion.exact_hypot import hypot
 
@@ -65,6 +65,13 @@ class PilotParams:
     def band_time_s(self) -> float:
         """Edge of the time band (trigger "risk"): hull escape time + risk_lead_s (asked 3-4 times a step: kept)."""
         return self.envelope.escape_time_s + self.settings.guidance.risk_lead_s
+
+    @functools.cached_property
+    def via_leads_s(self) -> tuple[float, float]:
+        """(near, free): the via point's lead, control.lead_s at omega_near_radps and at omega_free_radps (asked
+        every step: kept)."""
+        c = self.settings.control
+        return c.lead_s(c.omega_near_radps), c.lead_s(c.omega_free_radps)
 
     @classmethod
     def build(cls, settings: CompanionSettings, vessel: VesselConfig, *, disc_radius_m: float,
@@ -135,6 +142,10 @@ class VelocityPlan:
     bearings: list | None = None         # per obstacle: colregs.relative_bearing_rad from own heading, when fused
 
 
+# the three records built every step, built as their classes build them at a third of the cost (records.fast_new)
+_new_memory, _new_output, _new_plan = fast_new(PilotMemory), fast_new(PilotOutput), fast_new(VelocityPlan)
+
+
 def stack_obstacles(obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pos_ned_m (k, 2), vel_ned_mps (k, 2), disc_radius_m (k,)) of the obstacles, for the array screens."""
     k = len(obstacles)
@@ -201,11 +212,17 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
     if screened is None:
         slower = vo and math.hypot(vel_ned_mps[0], vel_ned_mps[1]) < math.hypot(U[0], U[1])
     risk_vel = U if slower else vel_ned_mps
-    roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, heading,
-                                 in_range, t_s, own_disc_radius_m=params.disc_radius_m,
-                                 act_time_s=params.band_time_s if risk else 0.0,
-                                 own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked,
-                                 screened=screened)
+    if screened is not None:   # (the same call, its arguments positional)
+        roles, cmem = colregs.assess_screened(params.settings.colregs, memory.colregs, pos, risk_vel, heading,
+                                              in_range, t_s, params.disc_radius_m,
+                                              params.band_time_s if risk else 0.0,
+                                              g.max_speed_mps if risk else math.inf, stacked, screened)
+    else:
+        roles, cmem = colregs.assess(params.settings.colregs, memory.colregs, pos, risk_vel, heading,
+                                     in_range, t_s, own_disc_radius_m=params.disc_radius_m,
+                                     act_time_s=params.band_time_s if risk else 0.0,
+                                     own_max_speed_mps=g.max_speed_mps if risk else math.inf, stacked=stacked,
+                                     screened=screened)
     U_biased = U
     if mode in ("colregs", "emergency"):
         # the same planned motion judges whether a contact is past: two slowed vessels side by side move
@@ -215,7 +232,7 @@ def plan_velocity(params: PilotParams, memory: PilotMemory, eta: np.ndarray, vel
                                      own_disc_radius_m=params.disc_radius_m,
                                      slacken_for_port_crossers=vo, stacked=stacked)
     margin = g.margin_emergency_m if mode == "emergency" else g.margin_colregs_m
-    return VelocityPlan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked, faster, bearings)
+    return _new_plan(mode, nid, d, U, U_biased, roles, cmem, in_range, margin, ttc, stacked, faster, bearings)
 
 
 # From this many contacts on, the per-contact loops of a step run over numpy arrays. Same results: the
@@ -276,7 +293,8 @@ def _plan_screen_fused(params: PilotParams, pos: np.ndarray, vel_ned_mps: np.nda
     near, d, dist_target, u0, u1, ttc, slower, n_in = _plan_screen(
         P, V, R, float(params.disc_radius_m), pn, pe, vn, ve, gn, ge, float(g.sensing_range_m),
         float(params.cruise_speed_mps), float(g.slowdown_time_s), vo, heading_rad, out)
-    U = np.array([u0, u1])
+    U = np.empty(2)   # (filled: cheaper than np.array of a list)
+    U[0], U[1] = u0, u1
     if n_in == 0:
         return [], None, math.inf, None, dist_target, U, ttc, slower, ([], [], [], []), []
     inside, speeds, seps, dcpa, tcpa, bearings = out.tolist()
@@ -421,7 +439,8 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
         V = np.asarray(chosen_vel_override, dtype=float)
     elif near and g.method == "velocity_obstacle":
         avoidance, rules, unavoidable, sides = _avoid_cones(params, memory, plan, eta[:2], heading)
-        if plan.mode in ("colregs", "emergency"):
+        # (a plan whose mask has no faster contact: _escape_faster's first answer, without the call)
+        if plan.mode in ("colregs", "emergency") and (plan.faster is None or any(plan.faster)):
             avoidance, rules, unavoidable, escape_vel, escape_fast = _escape_faster(
                 params, memory, plan, eta, vel, avoidance, rules, unavoidable)
         V = avoidance.vel_ned_mps
@@ -443,19 +462,20 @@ def pilot_step(params: PilotParams, memory: PilotMemory, eta: np.ndarray, nu: np
         announced |= {SHORE_FIRST}
 
     omega = s.control.omega_near_radps if near else s.control.omega_free_radps
+    lead = params.via_leads_s[0 if near else 1]
     az_prev = memory.azimuth_rad if memory.azimuth_rad is not None else np.zeros(len(params.vessel.actuator))
     if FUSED_VIA:   # the via point, eq. 4, then eq. 6-7: one compiled call (the via point's hypot: CPython's)
-        eta_ref, tau, tau_unsat, alloc = pd_allocate_via(params.model, eta, nu, V, s.control.lead_s(omega),
+        eta_ref, tau, tau_unsat, alloc = pd_allocate_via(params.model, eta, nu, V, lead,
                                                          s.control.heading_hold_radius_m, omega, s.control,
                                                          params.allocator, az_prev, warm=memory.allocation)
     else:
-        eta_ref = via_point(eta, V, s.control.lead_s(omega), s.control.heading_hold_radius_m)
+        eta_ref = via_point(eta, V, lead, s.control.heading_hold_radius_m)
         tau, tau_unsat, alloc = pd_allocate(params.model, eta, nu, eta_ref, omega, s.control, params.allocator,
                                             az_prev, warm=memory.allocation)    # eq. 4, then eq. 6-7: one compiled call
-    out = PilotOutput(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
+    out = _new_output(t_s, plan.mode, plan.nearest_id, plan.nearest_separation_m, plan.desired_vel_ned_mps,
                       plan.target_vel_ned_mps, V, eta_ref, omega, tau, tau_unsat, alloc, avoidance, plan.roles,
                       rules, tuple(unavoidable), messages, plan.time_to_contact_s)
-    return out, PilotMemory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced, escape_vel,
+    return out, _new_memory(plan.mode, alloc.azimuth_rad, plan.colregs_memory, sides, announced, escape_vel,
                             escape_fast, alloc)
 
 
@@ -492,6 +512,8 @@ def _faster_mask(g, obstacles: Sequence[Obstacle], vel_ned_mps: np.ndarray, latc
     low = top - ESCAPE_FAST_HYSTERESIS_MPS
     if speeds is None:
         speeds = [math.hypot(vn, ve) for vn, ve in vel_ned_mps.tolist()]
+    if not speeds or max(speeds) <= low:   # none above even the latched bound (most steps): all False, untested
+        return (False,) * len(speeds)      # (max answers NaN only for a NaN first: then the test below decides)
     # the speed test first: most contacts are slower, and the zone test is skipped for them
     return tuple([s > (low if ob.ident in latched else top) and not is_zone_ident(ob.ident)
                   for ob, s in zip(obstacles, speeds)])
@@ -671,6 +693,7 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
 DIRECT_CONES = True
 _SIDE_CODE = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
 _SIDE_NAME = ("port", "starboard")
+_new_avoidance = fast_new(AvoidanceResult)
 
 
 def _cones_direct(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, pos: np.ndarray, asked: dict,
@@ -682,13 +705,12 @@ def _cones_direct(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, 
     h_s, code, default = g.h_s, _SIDE_CODE, cone_avoidance.DEFAULT_DEPARTURE_COST
     obstacles = plan.obstacles
     k = len(obstacles)
-    idents = [ob.ident for ob in obstacles]
-    sides_asked = [asked[i] for i in idents]
+    idents, sides_asked = list(asked), list(asked.values())   # (asked: one key per obstacle, in their order)
     P, V, R = plan.stacked
     if any([ob.disc_growth_mps > 0.0 for ob in obstacles]):   # _grown_discs' radii
         R = np.array(_grown_radii(obstacles, h_s), dtype=float)
     # avoidance._avoid_cones_compiled's arrays in one: side codes, departure costs, radial flags
-    per = np.array([code[sd] for sd in sides_asked] + [cost.get(i, default) for i in idents]
+    per = np.array([code[sd] for sd in sides_asked] + ([cost.get(i, default) for i in idents] if cost else [default] * k)
                    + ([1.0 if i in radial else 0.0 for i in idents] if radial else [0.0] * k), dtype=float)
     x, flags = np.empty(2), np.empty(3 * k, np.int64)
     (own_n, own_e) = np.asarray(pos, float).tolist()
@@ -708,7 +730,7 @@ def _cones_direct(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, 
             sides[ident] = names[c]
         if ch and sd is not None and names[c] != sd and ident in cost:         # departed from the rules' side
             rules[ident] = _departure_rule(rules[ident])
-    return AvoidanceResult(x, "optimal", False, active, us), rules, (), sides
+    return _new_avoidance(x, "optimal", False, active, us), rules, (), sides
 
 
 def contact_label(ident: str) -> str:

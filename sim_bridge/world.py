@@ -8,13 +8,14 @@ force they are given; traffic moves at constant velocity along its initial headi
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from operator import is_not
 from typing import Mapping
 
 import numpy as np
 
 from companion.scenario import Scenario, ScenarioVessel
 from companion.geometry import body_to_ned, rotate
-from companion.records import fast_init
+from companion.records import fast_init, fast_new
 from companion.vessel import VesselConfig, VesselModel, load_vessel, rk4_many_into, rk4_step
 
 
@@ -53,6 +54,10 @@ class WorldState:
         raise KeyError(name)
 
 
+_ZERO3 = np.zeros(3)   # a missing tau or b (only read: copied into the stacked arrays)
+_new_ship = fast_new(ShipState)   # (every vessel at every world step: records.fast_new)
+
+
 def initial_world(scenario: Scenario) -> WorldState:
     """The scenario's vessels at t = 0, moving at their initial surge speed."""
     return WorldState(0.0, tuple(_initial_ship(v) for v in scenario.vessel))
@@ -89,7 +94,7 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
     ships = list(state.ships)
     ctrl = [i for i, s in enumerate(ships) if s.controlled]
     if ctrl:
-        zero = np.zeros(3)
+        zero = _ZERO3
         names = [ships[i].name for i in ctrl]
         coeffs, M_inv = _stacked(models, names)
         eta = np.array([ships[i].eta for i in ctrl], dtype=float)   # fresh float arrays, stepped in place below
@@ -100,7 +105,7 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
             rk4_many_into(coeffs, M_inv, eta, nu, tau, b, float(dt_s), eta, nu)
         for j, i in enumerate(ctrl):
             s = ships[i]
-            ships[i] = ShipState(s.name, eta[j], nu[j], s.controlled, s.disc_radius_m, s.hull_radius_m)
+            ships[i] = _new_ship(s.name, eta[j], nu[j], s.controlled, s.disc_radius_m, s.hull_radius_m)
     for i, s in enumerate(ships):
         if not s.controlled:
             vn, ve = rotate(float(s.nu[0]), float(s.nu[1]), float(s.eta[2]))   # = s.vel_ned_mps
@@ -108,7 +113,7 @@ def step_world(models: Mapping[str, VesselModel], state: WorldState, tau_body: M
             for _ in range(substeps):
                 eta[0] += vn * dt_s
                 eta[1] += ve * dt_s
-            ships[i] = ShipState(s.name, eta, s.nu, s.controlled, s.disc_radius_m, s.hull_radius_m)
+            ships[i] = _new_ship(s.name, eta, s.nu, s.controlled, s.disc_radius_m, s.hull_radius_m)
     t_s = state.t_s
     for _ in range(substeps):
         t_s += dt_s
@@ -121,9 +126,9 @@ _STACKS: dict[tuple[str, ...], tuple[tuple[VesselModel, ...], np.ndarray, np.nda
 def _stacked(models: Mapping[str, VesselModel], names: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """(coeffs (N, 18), M_inv (N, 3, 3)) of the named models, stacked once per set of models (not per step)."""
     key = tuple(names)
-    ms = tuple(models[n] for n in names)
+    ms = tuple([models[n] for n in names])   # (lists and map, not generators: this runs every world step)
     hit = _STACKS.get(key)
-    if hit is None or any(a is not b for a, b in zip(hit[0], ms)):
+    if hit is None or any(map(is_not, hit[0], ms)):
         if len(_STACKS) > 64:
             _STACKS.clear()
         hit = _STACKS[key] = (ms, np.array([m.coeffs for m in ms]), np.array([m.M_inv for m in ms]))

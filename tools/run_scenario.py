@@ -9,6 +9,7 @@ Exit codes: 0 ran (see summary.json for the verdict), 2 bad input (nothing ran).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import sys
@@ -25,6 +26,7 @@ from companion.guidance.avoidance import avoid_centralized
 from companion.guidance.route import RouteState, follow_route
 from companion.obstacle import Obstacle
 from companion.pilot import PilotMemory, PilotOutput, PilotParams, pilot_step, plan_velocity
+from companion.records import fast_new
 from companion.scenario import Scenario, load_scenario
 from companion.settings import CompanionSettings, load_settings
 from companion.vessel import load_vessel
@@ -81,8 +83,11 @@ class RunResult:
 
 def obstacles_for(world: WorldState, own: str | None) -> list[Obstacle]:
     """Every other vessel as seen with perfect knowledge (true position and velocity); own None: every vessel."""
-    return [Obstacle(s.name, s.eta[:2].copy(), s.vel_ned_mps, s.disc_radius_m, s.hull_radius_m)
+    return [_new_obstacle(s.name, s.eta[:2].copy(), s.vel_ned_mps, s.disc_radius_m, s.hull_radius_m)
             for s in world.ships if s.name != own]
+
+
+_new_obstacle = fast_new(Obstacle)   # (every vessel at every step: records.fast_new)
 
 
 def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float = DT_CONTROL_S,
@@ -91,7 +96,25 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
 
     ``perception``: an object with ``obstacles(world, own, t_s) -> list[Obstacle]`` (e.g.
     tools.perception.NoisyAis) used instead of perfect knowledge (:func:`obstacles_for`).
+
+    The objects alive before the run are frozen out of the cyclic garbage collector while it runs (gc.freeze,
+    undone after): the history a run keeps grows the collector's oldest generation, and its one full pass a
+    run or two then traversed the whole process as well (numba's objects: ~70 ms of a ~700 ms paper Case 2
+    run). A caller's own frozen objects are left as they are (nothing is frozen then).
     """
+    freeze = gc.get_freeze_count() == 0
+    if freeze:
+        gc.freeze()
+    try:
+        return _run(scenario, settings, dt_control_s=dt_control_s, progress=progress, perception=perception)
+    finally:
+        if freeze:
+            gc.unfreeze()
+
+
+def _run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float,
+         progress: Callable[[float], None] | None, perception) -> RunResult:
+    """:func:`run`'s simulation."""
     see = obstacles_for if perception is None else (lambda w, own: perception.obstacles(w, own, w.t_s))
     hulls = {m: load_vessel(m) for m in dict.fromkeys(v.model for v in scenario.controlled)}   # each file read once
     models = models_for(scenario, hulls)
@@ -143,7 +166,7 @@ def run(scenario: Scenario, settings: CompanionSettings, *, dt_control_s: float 
             res.shared_qp.append((central.solve_us, bool(central.fallback)))
         taus = {}
         for name, p in params.items():
-            ship = world.ship(name)
+            ship = world.ships[own_index[name]]   # (world.ship(name) without its search)
             out, memory[name] = pilot_step(p, memory[name], ship.eta, ship.nu, seen[name], heading_for[name], t,
                                            overrides.get(name), plan=plans.get(name))
             res.outputs[name].append(out)

@@ -18,6 +18,7 @@ import numpy as np
 from companion.control.allocation import _NO_WARM, AllocationResult, Allocator, _allocate_packed
 from companion.control.feedback_linearization import _ZERO3, ControlSettings, _pd_fl, pd_feedback_linearization, via_point
 from companion.exact_hypot import hypot
+from companion.records import fast_new
 from companion.vessel import VesselModel
 
 
@@ -51,16 +52,29 @@ def pd_allocate_via(model: VesselModel, eta: np.ndarray, nu: np.ndarray, vel_ned
         return (eta_ref, *pd_allocate(model, eta, nu, eta_ref, omega_radps, settings, allocator, azimuth_prev_rad,
                                       warm=warm))
     t0 = time.perf_counter()
-    prev, start, pattern = _warm_start(allocator, azimuth_prev_rad, warm)
+    p = allocator.p
+    prev = np.asarray(azimuth_prev_rad, dtype=float)    # _warm_start and _unpack inline (two calls a step fewer)
+    if prev.shape != (p,):
+        raise ValueError(f"azimuth_prev_rad must be ({p},), got {prev.shape}")
+    if warm is None or warm.sign_pattern < 0:
+        start, pattern = _NO_WARM, -1
+    else:
+        start, pattern = warm.multiplier, warm.sign_pattern
     lim = settings.tau_max
     eta_ref = np.empty(3)
-    out = np.empty(15 + 2 * allocator.p)    # tau_sat, tau_unsat, then _allocate_packed's out (2 p + 9)
+    out = np.empty(15 + 2 * p)    # tau_sat, tau_unsat, then _allocate_packed's out (2 p + 9)
     vn, ve = np.asarray(vel_ned_mps, float).tolist()
     ok, iterations, pattern = _pd_allocate_via_into(
         out, model.coeffs, model.M, eta, nu, vn, ve, float(lead_s), float(heading_hold_radius_m), eta_ref,
         float(omega_radps), float(settings.zeta), float(lim[0]), float(lim[1]), float(lim[2]), _ZERO3, prev, start,
         pattern, *allocator._packed)
-    return (eta_ref, *_unpack(allocator, out, ok, iterations, pattern, t0))
+    alloc = _new_result(out[6:6 + p], out[6 + p:6 + 2 * p], out[6 + 2 * p:9 + 2 * p], out[9 + 2 * p:12 + 2 * p],
+                        "optimal" if ok else "failed", iterations, (time.perf_counter() - t0) * 1e6,
+                        out[12 + 2 * p:], pattern)
+    return eta_ref, out[:3], out[3:6], alloc
+
+
+_new_result = fast_new(AllocationResult)   # (every pilot step: records.fast_new)
 
 
 def _warm_start(allocator: Allocator, azimuth_prev_rad, warm):

@@ -447,6 +447,21 @@ def assess(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.n
     return roles, ColregsMemory(kept)
 
 
+def assess_screened(settings: ColregsSettings, memory: ColregsMemory, own_pos_ned_m: np.ndarray,
+                    own_vel_ned_mps: np.ndarray, own_heading_rad: float, obstacles: Sequence[Obstacle], t_s: float,
+                    own_disc_radius_m: float, act_time_s: float, own_max_speed_mps: float, stacked,
+                    screened: tuple) -> tuple[dict[str, Role], ColregsMemory]:
+    """:func:`assess` with ``screened``, its arguments positional: the pilot's call every step, without the keyword
+    handling (assess itself where it screens arrays first, from _VECTOR_MIN_CONTACTS contacts on, or is disabled)."""
+    if not settings.enabled or len(obstacles) >= _VECTOR_MIN_CONTACTS:
+        return assess(settings, memory, own_pos_ned_m, own_vel_ned_mps, own_heading_rad, obstacles, t_s,
+                      own_disc_radius_m=own_disc_radius_m, act_time_s=act_time_s,
+                      own_max_speed_mps=own_max_speed_mps, stacked=stacked, screened=screened)
+    return _assess_screened(settings, memory, np.asarray(own_pos_ned_m, float), np.asarray(own_vel_ned_mps, float),
+                            own_heading_rad, obstacles, t_s, own_disc_radius_m, act_time_s, own_max_speed_mps, {},
+                            screened)
+
+
 def _contact_memory(settings, prior, ob, speed_mps, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa, separation,
                     radii, act_time_s, own_max_speed_mps):
     """A contact's role memory after this step (Rules 7 and 17), or None where no risk of collision starts
@@ -499,6 +514,7 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
     """The loop of :func:`assess` on each contact's speed, separation and CPA computed already (``screened``)."""
     kept: dict[str, ContactMemory] = {}
     static, clear = settings.static_speed_mps, settings.clear_separation_m
+    risk_tcpa, risk_clear = settings.risk_tcpa_s, settings.risk_clearance_m
     prior_of = memory.contacts.get
     for ob, speed, separation, dcpa, tcpa in zip(obstacles, *screened):
         roles[ob.ident] = "none"
@@ -509,17 +525,22 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
             if slow and prior is None:
                 continue
         radii = own_disc_radius_m + ob.disc_radius_m
-        if prior is not None and tcpa <= 0.0 and separation >= clear:
-            continue  # past and clear: released
-        prior = _contact_memory(settings, prior, ob, speed, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
-                                separation, radii, act_time_s, own_max_speed_mps)
         if prior is None:
-            continue
+            if not (0.0 < tcpa <= risk_tcpa and dcpa - radii < risk_clear):
+                continue  # no role and no risk (_contact_memory's rule 7 test, _rule_7_at_cpa, inline)
+        elif tcpa <= 0.0 and separation >= clear:
+            continue  # past and clear: released
+        if prior is None or (not prior.acting and prior.role in _STANDING_ROLES):   # else _contact_memory keeps it
+            prior = _contact_memory(settings, prior, ob, speed, own_pos, own_vel, own_heading_rad, t_s, dcpa, tcpa,
+                                    separation, radii, act_time_s, own_max_speed_mps)
+            if prior is None:
+                continue
         kept[ob.ident] = prior
         roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
     return roles, ColregsMemory(kept)
 
 
+_STANDING_ROLES = ("stand_on", "overtaken")   # the roles whose memory _contact_memory may change (rule 17 action)
 _VECTOR_MIN_CONTACTS = 12  # from this many contacts on, assess screens them on arrays first
 _SCREEN_TIE = 1e-9         # m, m/s: numpy's hypot and math's may round 1 ulp apart
 
@@ -610,16 +631,14 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
         codes = [code(role_of(ob.ident, "none"), 0) for ob in obstacles]
         if not any(codes):
             return desired.copy()
-        lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
-        step = math.radians(settings.alteration_step_deg)
+        lo, hi, step, n, risk_tcpa, risk_clear = _turn_constants(settings)
         P, V, R = stacked
         p, v = own_pos.tolist(), np.asarray(own_vel_ned_mps, float).tolist()
         turned = np.empty(2)
         status = _manoeuvre_turn_into(
             turned, d[0], d[1], p[0], p[1], v[0], v[1], float(own_heading_rad), P, V, R,
             np.array(codes, dtype=np.int64), float(own_disc_radius_m), bool(slacken_for_port_crossers), lo, hi, step,
-            int(math.floor((hi - lo) / step + 1e-9)),
-            float(settings.risk_tcpa_s), float(settings.risk_clearance_m), _REFINE_ITERATIONS)
+            n, risk_tcpa, risk_clear, _REFINE_ITERATIONS)
         if status >= 0:
             return turned
         # a tie (a hypot or CPA clearance on its threshold to 1e-9) or a non-finite input: the loop decides
@@ -652,6 +671,23 @@ def manoeuvre(settings: ColregsSettings, desired_vel_ned_mps: np.ndarray, own_po
 
 
 COMPILED_MANOEUVRE = True   # manoeuvre with stacked obstacles: its loop compiled (_manoeuvre_turn)
+_TURN_CONSTANTS: dict[int, tuple] = {}   # id(settings) -> (settings, its constants): see _turn_constants
+
+
+def _turn_constants(settings: ColregsSettings) -> tuple:
+    """(least, largest alteration, step (rad), steps, risk_tcpa_s, risk_clearance_m) of the settings, as manoeuvre
+    hands them to _manoeuvre_turn_into: computed once per settings object (the settings are frozen), not per call."""
+    hit = _TURN_CONSTANTS.get(id(settings))
+    if hit is not None and hit[0] is settings:
+        return hit[1]
+    lo, hi = math.radians(settings.min_alteration_deg), math.radians(settings.max_alteration_deg)
+    step = math.radians(settings.alteration_step_deg)
+    consts = (lo, hi, step, int(math.floor((hi - lo) / step + 1e-9)), float(settings.risk_tcpa_s),
+              float(settings.risk_clearance_m))
+    if len(_TURN_CONSTANTS) > 64:   # (a handful of settings per process; tests build many)
+        _TURN_CONSTANTS.clear()
+    _TURN_CONSTANTS[id(settings)] = (settings, consts)
+    return consts
 _MANOEUVRE_CODE = {"give_way": 1, "overtaking": 2, "head_on": 3, "stand_on_acting": 4}
 _HYPOT_TIE = 1e-12          # m/s: numba's hypot and CPython's differ by 1 ulp in ~0.5 % of calls
 

@@ -194,3 +194,52 @@ def test_that_the_velocity_obstacle_method_judges_a_contact_past_on_its_planned_
     assert turn >= NEW.colregs.min_alteration_deg - 1e-6          # starboard bias kept
     paper = plan_velocity(PARAMS, PilotMemory(), eta, backing, [contact], GOAL, 0.0)   # the paper's: measured
     np.testing.assert_allclose(paper.desired_vel_ned_mps, paper.target_vel_ned_mps)
+
+
+def test_that_the_faster_mask_answers_every_contact_as_its_per_contact_test_does():
+    from companion import pilot
+    g = NEW_PARAMS.settings.guidance
+    top, low = g.max_speed_mps, g.max_speed_mps - ESCAPE_FAST_HYSTERESIS_MPS
+    rng = np.random.default_rng(11)
+    fast_paths = 0
+    for _ in range(3000):
+        k = int(rng.integers(0, 6))
+        speeds = [float(rng.choice([0.0, 0.3, low - 1e-12, low, low + 1e-12, top, top + 1e-9, 0.9, math.nan]))
+                  for _ in range(k)]
+        obs = [Obstacle(("zone:" if rng.random() < 0.2 else "mmsi:") + str(i), np.zeros(2), np.array([s, 0.0]), 3.5,
+                        2.0) for i, s in enumerate(speeds)]
+        latched = frozenset(ob.ident for ob in obs if rng.random() < 0.5)
+        want = tuple(s > (low if ob.ident in latched else top) and not ob.ident.startswith("zone:")
+                     for ob, s in zip(obs, speeds))
+        vel = np.array([[s, 0.0] for s in speeds]).reshape(-1, 2)
+        assert pilot._faster_mask(g, obs, vel, latched, speeds) == want
+        assert pilot._faster_mask(g, obs, vel, latched) == want      # speeds from the velocities
+        fast_paths += bool(speeds) and not math.isnan(speeds[0]) and max(speeds) <= low
+    assert fast_paths > 300                                          # the shortcut was taken, and often
+
+
+def test_that_a_plan_without_a_faster_contact_skips_the_look_ahead_with_its_first_answer(monkeypatch):
+    from companion import pilot
+    ob = Obstacle("mmsi:1", np.array([9.0, 1.0]), np.array([-0.3, 0.0]), 3.5, 2.0)
+    plan = pilot.plan_velocity(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.3, 0.0]), [ob], GOAL, 0.0)
+    assert plan.mode == "colregs" and plan.faster == (False,)
+    cone = object()
+    # its answer on such a plan, which pilot_step now takes without the call
+    assert pilot._escape_faster(NEW_PARAMS, PilotMemory(), plan, np.zeros(3), np.zeros(2), cone, {}, ()) == (
+        cone, {}, (), None, frozenset())
+    calls = []
+    real = pilot._escape_faster
+    monkeypatch.setattr(pilot, "_escape_faster", lambda *a: calls.append(a) or real(*a))
+    out, mem = pilot_step(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.3, 0.0, 0.0]), [ob], GOAL, 0.0)
+    assert out.mode == "colregs" and not calls and mem.escape_vel is None and mem.escape_fast == frozenset()
+    fast = Obstacle("mmsi:2", np.array([-12.0, 0.5]), np.array([0.9, 0.0]), 3.5, 2.0)
+    pilot_step(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.3, 0.0, 0.0]), [fast], GOAL, 0.0)
+    assert len(calls) == 1                                           # a faster contact: asked
+
+
+def test_that_the_kept_via_point_leads_are_the_control_settings_leads():
+    c = NEW_PARAMS.settings.control
+    assert NEW_PARAMS.via_leads_s == (c.lead_s(c.omega_near_radps), c.lead_s(c.omega_free_radps))
+    s = replace(SETTINGS, control=replace(SETTINGS.control, via_point_lead_s=0.7))
+    p = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+    assert p.via_leads_s == (0.7, 0.7)

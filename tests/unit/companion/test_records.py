@@ -98,3 +98,58 @@ def test_that_classes_it_cannot_handle_are_refused():
         with pytest.raises(TypeError):
             fast_init(cls)
 
+
+
+def test_that_fast_new_builds_what_the_class_builds_frozen_and_of_the_class():
+    from companion.records import fast_new
+    new = fast_new(_Sample)
+    for args, kwargs in (((1,), {}), ((1, [2], "x"), {"d": 3.0}), ((), {"a": 4, "c": "y", "seen": [9]})):
+        built, made = new(*args, **kwargs), _Sample(*args, **kwargs)
+        assert type(built) is _Sample and _state(built) == _state(made)
+    x, y = new(1), new(1)
+    assert x.b is not y.b and x.b == [] and new(5).seen == [5]   # a fresh default each; __post_init__ ran
+    with pytest.raises(TypeError):
+        new(1, [], "c", 2.0)                                       # d is keyword-only
+    with pytest.raises(TypeError):
+        new()                                                      # a is required
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        x.a = 2
+    assert dataclasses.replace(x, c="z").c == "z" and isinstance(dataclasses.replace(x, c="z"), _Sample)
+
+
+def test_that_fast_new_builds_every_record_it_is_used_for_as_its_class_does():
+    from companion.records import fast_new
+    from sim_bridge.world import ShipState
+    x = np.arange(3.0)
+    cases = {
+        PilotOutput: (0.1, "colregs", "ts1", 2.5, x, x, x, x, 0.8, x, x, None, None, {"a": "give_way"},
+                      {"a": "15/16"}, ("a",), ("m",), 4.0),
+        PilotMemory: ("free", x, ColregsMemory(), {"a": "port"}, frozenset("a"), None, frozenset(), None),
+        VelocityPlan: ("free", None, 1.0, x, x, {}, ColregsMemory(), [], 1.0, 2.0, None, (False,), [0.1]),
+        AllocationResult: (x, x, x, x, "optimal", 3, 1.0, x, 2),
+        AvoidanceResult: (x, "optimal", False, 1, 1.0),
+        Obstacle: ("a", x[:2], x[1:], 3.5, 2.0),
+        ShipState: ("a", x, x, True, 3.5, 2.0),
+    }
+    for cls, args in cases.items():
+        built = fast_new(cls)(*args)
+        assert type(built) is cls and _state(built) == _state(cls(*args)), cls
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(built, dataclasses.fields(cls)[0].name, None)
+    with pytest.raises(TypeError):
+        fast_new(ColregsMemory)(1, 2)                               # the class's own signature
+
+
+def test_that_fast_new_refuses_what_it_cannot_build_as_the_class():
+    from companion.records import fast_new
+
+    @dataclass(frozen=True)
+    class NoSlots:
+        a: int
+
+    @dataclass(slots=True)
+    class NotFrozen:
+        a: int
+    for cls in (NoSlots, NotFrozen):
+        with pytest.raises(TypeError):
+            fast_new(cls)

@@ -393,3 +393,58 @@ def test_that_rule_17_acts_at_once_when_overtaken_by_a_vessel_faster_than_our_to
     # closing on own at ~(0.4, -0.5): contact when the centres are 7 m apart; with act_time_s 25 s it acts
     assert rule_17_act_in_time("stand_on", own, vel, crossing, 7.0, 25.0, 0.55)
     assert not rule_17_act_in_time("stand_on", own, vel, crossing, 7.0, 5.0, 0.55)
+
+
+def test_that_the_screened_assess_and_its_positional_call_give_the_loops_roles_and_memory_along_encounters():
+    """assess on (speed, separation, dcpa, tcpa) computed already (screened) and colregs.assess_screened (the pilot's
+    positional call) against assess's own loop: the same roles and memory, step by step, with rule 17 action, slow
+    readings and releases among them."""
+    from dataclasses import replace
+    from companion.guidance import colregs
+    settings = replace(S, stopped_role_hold_s=2.0)
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for _ in range(60):
+        k = int(rng.integers(1, 5))
+        obs = []
+        for i in range(k):
+            a, r = rng.uniform(-math.pi, math.pi), rng.uniform(5.0, 30.0)
+            p = np.array([r * math.cos(a), r * math.sin(a)])
+            speed = float(rng.choice([0.0, 0.02, 0.3, 0.6, 1.0]))
+            c = math.atan2(-p[1], -p[0]) + rng.uniform(-0.5, 0.5)
+            obs.append(contact(f"c{i}", p, vel(math.degrees(c), speed), rng.uniform(0.5, 3.0)))
+        own_v, mems = vel(rng.uniform(-30.0, 30.0), 0.5), [ColregsMemory()] * 3
+        for step in range(40):
+            t = 0.5 * step
+            own = own_v * t
+            now = [contact(ob.ident, ob.pos_ned_m + ob.vel_ned_mps * t * (step % 7 != 3), ob.vel_ned_mps
+                           * (0.0 if step > 25 and ob.ident == "c0" else 1.0), ob.disc_radius_m) for ob in obs]
+            radii = [1.5 + ob.disc_radius_m for ob in now]
+            screened = ([math.hypot(*ob.vel_ned_mps) for ob in now],
+                        [math.hypot(ob.pos_ned_m[0] - own[0], ob.pos_ned_m[1] - own[1]) - rr
+                         for ob, rr in zip(now, radii)],
+                        *map(list, zip(*[colregs._cpa_xy(own[0], own[1], own_v[0], own_v[1], ob.pos_ned_m[0],
+                                                          ob.pos_ned_m[1], ob.vel_ned_mps[0], ob.vel_ned_mps[1])
+                                          for ob in now])))
+            kw = dict(own_disc_radius_m=1.5, act_time_s=8.0, own_max_speed_mps=0.55)
+            got = [assess(settings, mems[0], own, own_v, 0.1, now, t, **kw),
+                   assess(settings, mems[1], own, own_v, 0.1, now, t, **kw, screened=screened),
+                   colregs.assess_screened(settings, mems[2], own, own_v, 0.1, now, t, 1.5, 8.0, 0.55, None, screened)]
+            for roles, mem in got[1:]:
+                assert roles == got[0][0] and list(roles) == list(got[0][0])
+                assert dict(mem.contacts) == dict(got[0][1].contacts)
+            mems = [m for _, m in got]
+            kinds |= set(got[0][0].values())
+    assert {"give_way", "stand_on", "stand_on_acting", "none"} <= kinds
+
+
+def test_that_the_turn_constants_are_computed_once_per_settings_object_and_are_its_own():
+    from dataclasses import replace
+    from companion.guidance import colregs
+    want = (math.radians(S.min_alteration_deg), math.radians(S.max_alteration_deg), math.radians(S.alteration_step_deg))
+    got = colregs._turn_constants(S)
+    assert got[:3] == want and got[3] == int(math.floor((want[1] - want[0]) / want[2] + 1e-9))
+    assert got[4:] == (S.risk_tcpa_s, S.risk_clearance_m) and colregs._turn_constants(S) is got
+    other = replace(S, max_alteration_deg=S.max_alteration_deg + 10.0, risk_tcpa_s=S.risk_tcpa_s + 1.0)
+    assert colregs._turn_constants(other)[1] == math.radians(other.max_alteration_deg)
+    assert colregs._turn_constants(other)[4] == other.risk_tcpa_s and colregs._turn_constants(S) is got
