@@ -9,6 +9,7 @@ dotted key and what was expected for any missing, unknown, ill-typed or out-of-r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.resources
 import math
 import tomllib
@@ -93,11 +94,18 @@ def load(cls: type[T], path: str | Path) -> T:
     return from_mapping(cls, read_toml(path), source=path)
 
 
+@functools.lru_cache(maxsize=None)
+def _type_hints(cls: type) -> dict[str, Any]:
+    """get_type_hints(cls), once per class: it evaluates every annotation's text each call (with ``from __future__
+    import annotations``), a third of loading a settings file; the classes do not change (read only)."""
+    return get_type_hints(cls)
+
+
 def from_mapping(cls: type[T], data: Any, *, source: str | Path, prefix: str = "") -> T:
     """Build dataclass ``cls`` from a parsed mapping, validating every key."""
     if not isinstance(data, dict):
         raise ConfigError(source, prefix, f"a table for {cls.__name__}", data)
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:

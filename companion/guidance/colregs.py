@@ -124,6 +124,17 @@ class ColregsMemory:
         object.__setattr__(self, "contacts", MappingProxyType(dict(self.contacts)))
 
 
+_set_contacts = ColregsMemory.__dict__["contacts"].__set__   # its slot's store
+
+
+def _memory_of(contacts: dict[str, ContactMemory]) -> ColregsMemory:
+    """ColregsMemory(contacts) for a dict assess built and no one else holds: its read-only view without the copy
+    __post_init__ makes of a caller's mapping (once a step: a third of the constructor's cost)."""
+    memory = object.__new__(ColregsMemory)
+    _set_contacts(memory, MappingProxyType(contacts))
+    return memory
+
+
 # -- geometry -------------------------------------------------------------------------------
 def cpa(own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray, other_pos_ned_m: np.ndarray,
         other_vel_ned_mps: np.ndarray) -> tuple[float, float]:
@@ -537,7 +548,7 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
                 continue
         kept[ob.ident] = prior
         roles[ob.ident] = "stand_on_acting" if prior.acting else prior.role
-    return roles, ColregsMemory(kept)
+    return roles, _memory_of(kept)
 
 
 _STANDING_ROLES = ("stand_on", "overtaken")   # the roles whose memory _contact_memory may change (rule 17 action)

@@ -121,3 +121,28 @@ def test_that_a_missing_file_or_a_directory_is_a_config_error(tmp_path):
         load_scenario(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="not a directory"):
         load_settings(tmp_path)
+
+
+def test_that_the_type_hints_are_read_once_per_class_and_are_get_type_hints():
+    import dataclasses
+    import typing
+    from companion.scenario import Scenario
+    from companion.settings import CompanionSettings
+    from companion.vessel import VesselConfig
+    seen = []
+
+    def walk(cls):
+        if cls in seen:
+            return
+        seen.append(cls)
+        for hint in typing.get_type_hints(cls).values():
+            for t in (hint, *typing.get_args(hint)):
+                if dataclasses.is_dataclass(t):
+                    walk(t)
+    for cls in (CompanionSettings, VesselConfig, Scenario):
+        walk(cls)
+    assert len(seen) > 5
+    for cls in seen:
+        assert config._type_hints(cls) == typing.get_type_hints(cls), cls
+        assert config._type_hints(cls) is config._type_hints(cls)    # kept
+    load_settings(), load_vessel("cybership2")                       # and loading still validates as before

@@ -448,3 +448,15 @@ def test_that_the_turn_constants_are_computed_once_per_settings_object_and_are_i
     other = replace(S, max_alteration_deg=S.max_alteration_deg + 10.0, risk_tcpa_s=S.risk_tcpa_s + 1.0)
     assert colregs._turn_constants(other)[1] == math.radians(other.max_alteration_deg)
     assert colregs._turn_constants(other)[4] == other.risk_tcpa_s and colregs._turn_constants(S) is got
+
+
+def test_that_the_memory_assess_builds_for_its_own_dict_is_the_constructors():
+    import dataclasses
+    from companion.guidance import colregs
+    kept = {"a": ContactMemory("give_way", 1.0, 5.0), "b": ContactMemory("stand_on", 2.0, 3.0, True)}
+    mine, made = colregs._memory_of(dict(kept)), ColregsMemory(kept)
+    assert type(mine) is ColregsMemory and mine == made and list(mine.contacts) == ["a", "b"]
+    with pytest.raises(TypeError):
+        mine.contacts["c"] = None                                    # read-only, as the constructor's
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        mine.contacts = {}
