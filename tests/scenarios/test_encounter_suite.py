@@ -241,11 +241,17 @@ DEFAULT_FIXES_REGRESSIONS = [
     ("fast", 8, 2171, True),     # no arrival: 180 s at top speed ahead of ts2 (0.53 m/s, read faster) on its track
 ]
 # The fresh seed-10 side by side (AIS noise, contacts heard 60 s before the start): the default's one escapable
-# overlap, -0.441 m (ts2 and ts3 faster than us; the look-ahead's clear escape ran ahead on their track),
-# +3.13 with escape_out_of_path. Each case here runs with the 60 s warm-up (tools.campaign --ais-warmup 60).
+# overlap, -0.441 m, the same with the role hold. ts2 (cooperating, 0.365 m/s) must cross the track of ts1 (0.75
+# m/s, holding course) to reach its target; the look-ahead's clear answer changed side five times in 27 s, across
+# ts1's track ahead of it and back, and ts2 ended 6.6 m off the track as ts1 passed (README, Open). +3.13 with
+# escape_out_of_path (a clear escape ends out of ts1's path). Each case here runs with the 60 s warm-up
+# (tools.campaign --ais-warmup 60).
 WARMUP_FIXES_REGRESSIONS = [
     ("fast", 10, 275, True),
 ]
+DEFAULT_SIDE_BROKEN = ("-0.441 with the default (the role hold on or off; seed 10, AIS noise, 60 s warm-up): the "
+                       "look-ahead's clear answer changed side five times, across a faster contact's track ahead of "
+                       "it and back; +3.13 with escape_out_of_path")
 # The keys' 10^4 proof's one overlap, keys on and off alike (-0.201): two of ts2's speed reports read -2.8 and -3.8
 # sigma low, the track took ~90 % of each and read ts2 stopped (0.016 m/s), a static contact had no role, and ts1
 # crossed its bow. With the role hold ([colregs] stopped_role_hold_s = 30, the default since session 19) the role
@@ -309,6 +315,14 @@ def test_that_session_14s_opt_in_fixes_keep_their_cases_clear_and_arriving(famil
 @pytest.mark.parametrize("family,seed,index,noise", _params(WARMUP_FIXES_REGRESSIONS))
 def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES, ais_warmup_s=60.0)
+
+
+@pytest.mark.parametrize("family,seed,index,noise",
+                         [pytest.param(*c, id=_regression_id(c), marks=pytest.mark.xfail(strict=True,
+                                                                                         reason=DEFAULT_SIDE_BROKEN))
+                          for c in WARMUP_FIXES_REGRESSIONS])
+def test_that_the_default_crossing_a_faster_contacts_track_keeps_to_one_side(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)   # the default, known broken: visible here
 
 
 @pytest.mark.parametrize("family,seed,index,noise",
