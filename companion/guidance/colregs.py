@@ -525,7 +525,6 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
     """The loop of :func:`assess` on each contact's speed, separation and CPA computed already (``screened``)."""
     kept: dict[str, ContactMemory] = {}
     static, clear = settings.static_speed_mps, settings.clear_separation_m
-    risk_tcpa, risk_clear = settings.risk_tcpa_s, settings.risk_clearance_m
     prior_of = memory.contacts.get
     for ob, speed, separation, dcpa, tcpa in zip(obstacles, *screened):
         roles[ob.ident] = "none"
@@ -537,8 +536,8 @@ def _assess_screened(settings, memory, own_pos, own_vel, own_heading_rad, obstac
                 continue
         radii = own_disc_radius_m + ob.disc_radius_m
         if prior is None:
-            if not (0.0 < tcpa <= risk_tcpa and dcpa - radii < risk_clear):
-                continue  # no role and no risk (_contact_memory's rule 7 test, _rule_7_at_cpa, inline)
+            if not _rule_7_at_cpa(settings, dcpa, tcpa, radii):
+                continue  # no role and no risk (_contact_memory's own first test, asked before the call)
         elif tcpa <= 0.0 and separation >= clear:
             continue  # past and clear: released
         if prior is None or (not prior.acting and prior.role in _STANDING_ROLES):   # else _contact_memory keeps it

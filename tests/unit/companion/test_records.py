@@ -81,7 +81,10 @@ def test_that_every_record_of_the_step_keeps_its_signature_and_stays_frozen():
     assert PilotMemory().mode == "free" and PilotMemory().sides == {}
 
 
-def test_that_classes_it_cannot_handle_are_refused():
+@pytest.mark.parametrize("builder", ["fast_init", "fast_new"])
+def test_that_classes_it_cannot_handle_are_refused(builder):
+    from companion import records
+
     @dataclass(frozen=True)
     class NoSlots:
         a: int
@@ -96,8 +99,7 @@ def test_that_classes_it_cannot_handle_are_refused():
         b: int = field(default=0, init=False)
     for cls in (NoSlots, NotFrozen, HiddenField):
         with pytest.raises(TypeError):
-            fast_init(cls)
-
+            getattr(records, builder)(cls)
 
 
 def test_that_fast_new_builds_what_the_class_builds_frozen_and_of_the_class():
@@ -138,18 +140,3 @@ def test_that_fast_new_builds_every_record_it_is_used_for_as_its_class_does():
             setattr(built, dataclasses.fields(cls)[0].name, None)
     with pytest.raises(TypeError):
         fast_new(ColregsMemory)(1, 2)                               # the class's own signature
-
-
-def test_that_fast_new_refuses_what_it_cannot_build_as_the_class():
-    from companion.records import fast_new
-
-    @dataclass(frozen=True)
-    class NoSlots:
-        a: int
-
-    @dataclass(slots=True)
-    class NotFrozen:
-        a: int
-    for cls in (NoSlots, NotFrozen):
-        with pytest.raises(TypeError):
-            fast_new(cls)
