@@ -63,6 +63,10 @@ class GuidanceSettings:
     escape_out_of_path: bool = spec(False, doc="a clear look-ahead escape must end out of the faster contacts' path "
                                     "(Rule 17(b)): stopped where its track ends, clear of each for two band times more")
 
+    relax_uncertainty_margin: bool = spec(
+        True, doc="when no velocity keeps every track's enlarged disc (R + k sigma) clear, solve the cone QP again "
+        "with each track's own disc R at its mean position before the max-CPA fallback (Rule 2(b); session 21)")
+
     def __post_init__(self) -> None:
         if not self.d_cr_m > self.sigma_m:
             raise ValueError(f"guidance: d_cr_m ({self.d_cr_m}) must exceed sigma_m ({self.sigma_m})")
