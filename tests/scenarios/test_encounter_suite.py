@@ -266,6 +266,17 @@ NO_HOLD_BROKEN = ("-0.201 without the role hold, keys on and off (the keys' 10^4
                   "warm-up): two of ts2's speed reports read -2.8 and -3.8 sigma low, the track read ts2 stopped, its "
                   "role ended and ts1 crossed its bow; +0.144 with the hold (the default)")
 
+# The default's noisy 10^4 proof's one overlap (session 20, seed 13, AIS noise, 60 s warm-up): ts1 heard nothing of own
+# for 34 s (reports lost), its track's disc grew to R + 16 m around a mean position 3-9 m off, no velocity kept that
+# disc clear, and the max-CPA answer over enlarged discs ran from it into ts2 (-0.452). [guidance]
+# relax_uncertainty_margin (the default since session 21) solves the cone QP again on the tracks' own discs: +0.340.
+MARGIN_REGRESSIONS = [
+    ("fast", 13, 7156, True),
+]
+NO_RELAX = ("guidance.relax_uncertainty_margin=false",)
+NO_RELAX_BROKEN = ("-0.452 without the relaxed margin (seed 13, AIS noise, 60 s warm-up): a 34 s gap in ts1's reports "
+                   "of own grew own's disc to R + 16 m and the max-CPA answer ran from it into ts2; +0.340 with it")
+
 
 def _regression_id(case):
     family, seed, index, noise = case
@@ -323,6 +334,21 @@ def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family
                           for c in WARMUP_FIXES_REGRESSIONS])
 def test_that_the_default_crossing_a_faster_contacts_track_keeps_to_one_side(family, seed, index, noise):
     _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)   # the default, known broken: visible here
+
+
+@pytest.mark.parametrize("family,seed,index,noise", MARGIN_REGRESSIONS,
+                         ids=[_regression_id(c) for c in MARGIN_REGRESSIONS])
+def test_that_a_stale_tracks_margin_does_not_drive_a_vessel_into_a_fresh_contact(family, seed, index, noise):
+    _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)   # the default: the relaxed margin
+
+
+@pytest.mark.parametrize("family,seed,index,noise",
+                         [pytest.param(*c, id=_regression_id(c), marks=pytest.mark.xfail(strict=True,
+                                                                                         reason=NO_RELAX_BROKEN))
+                          for c in MARGIN_REGRESSIONS])
+def test_that_without_the_relaxed_margin_a_stale_tracks_disc_drives_a_vessel_into_a_fresh_contact(family, seed,
+                                                                                                    index, noise):
+    _run_campaign_case(family, seed, index, noise, NO_RELAX, ais_warmup_s=60.0)
 
 
 @pytest.mark.parametrize("family,seed,index,noise",

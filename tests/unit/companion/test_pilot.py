@@ -4,6 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from companion.guidance.avoidance import min_separation_within_m
 from companion.obstacle import Obstacle
 from companion.pilot import ESCAPE_FAST_HYSTERESIS_MPS, GROWTH_LEAD_CAP_M, PilotMemory, PilotParams, pilot_step
 from companion.settings import load_settings
@@ -175,6 +176,43 @@ def test_that_no_safe_velocity_is_said_once_with_the_contact_and_the_reason():
     assert len(outs[0].messages[0]) <= 50                      # one STATUSTEXT
     assert outs[1].messages == () and outs[2].messages == ()   # said once
     assert outs[0].rules["mmsi:235012345"].startswith("2(b): no safe velocity")
+
+
+def test_that_a_stale_tracks_margin_gives_way_to_a_fresh_contacts_disc_when_no_velocity_keeps_both():
+    # A track 9 m abeam, not heard for a while: sigma 3 m, its disc R + 2 sigma = 9.5 m covers ours now (the
+    # nominal discs are 2 m apart). A fresh contact closes head-on. No velocity keeps the enlarged disc clear,
+    # and a max-CPA answer over enlarged discs stops dead (every velocity ties at the phantom's overlap) while
+    # the fresh contact's disc runs into ours: fast-13-07156 in small. [guidance] relax_uncertainty_margin
+    # solves the cone QP again on the tracks' own discs and keeps both of them clear.
+    k = NEW.tracking.disc_sigma_factor
+    stale = Obstacle("mmsi:1", np.array([0.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
+    fresh = Obstacle("mmsi:2", np.array([12.0, -2.0]), np.array([-0.3, 0.0]), 3.5, 2.0)
+    nominal = replace(stale, disc_radius_m=3.5)
+
+    def step(relax):
+        s = replace(NEW, guidance=replace(NEW.guidance, relax_uncertainty_margin=relax))
+        params = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+        out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
+        V, T = out.chosen_vel_ned_mps, params.band_time_s
+        return out, min_separation_within_m(np.zeros(2), V, fresh, 7.0, T), min_separation_within_m(
+            np.zeros(2), V, nominal, 7.0, T)
+
+    out, fresh_sep, stale_sep = step(True)
+    assert out.avoidance.status == "nominal(optimal)" and not out.avoidance.fallback and out.unavoidable == ()
+    assert fresh_sep >= 0.0 and stale_sep >= 0.0                 # both own discs clear over the band time
+    assert out.rules["mmsi:1"].startswith("2(b): track's uncertainty margin given up")
+    assert not out.rules["mmsi:2"].startswith("2(b)")          # the fresh contact keeps its rule
+    old, old_fresh, _ = step(False)
+    assert old.avoidance.status.startswith("max_cpa") and old_fresh < -1.0   # the old answer: into the fresh one
+
+
+def test_that_a_contact_no_velocity_clears_even_at_its_own_disc_keeps_the_max_cpa_answer():
+    # faster than our top speed from astern, with an uncertainty margin: the relaxed QP has no velocity either
+    k = NEW.tracking.disc_sigma_factor
+    fast = Obstacle("mmsi:235012345", np.array([-10.5, 0.0]), np.array([1.1, 0.0]), 3.5 + k * 0.5, 2.0, 0.5, 0.0)
+    out, _ = pilot_step(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [fast], GOAL, 0.0)
+    assert out.avoidance.fallback and out.unavoidable == ("mmsi:235012345",)
+    assert out.messages == ("cannot clear MMSI 235012345: faster than top speed",)
 
 
 def test_that_the_velocity_obstacle_method_judges_a_contact_past_on_its_planned_motion():
