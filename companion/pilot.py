@@ -557,7 +557,8 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
                                               hold_max_cpa_m=ESCAPE_MAX_CPA_HOLD_M,
                                               terminal_s=ESCAPE_TERMINAL_BANDS * params.band_time_s
                                               if g.escape_out_of_path else 0.0,
-                                              terminal_obstacles=fast, apart_later=g.max_cpa_apart_later)
+                                              terminal_obstacles=fast, apart_later=g.max_cpa_apart_later,
+                                              keep_side=g.escape_keeps_side)
     rules = dict(rules)
     for ob in fast:
         rules[ob.ident] = f"{_ESCAPE_RULE} ({rules.get(ob.ident, _NO_ROLE_RULE)})"

@@ -207,7 +207,8 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
                     hold_cost: float = 0.01, hold_clearance_m: float = 0.0,
                     hold_max_cpa_m: float | None = None, terminal_s: float = 0.0,
-                    terminal_obstacles: Sequence[Obstacle] = (), apart_later: bool = False) -> EscapeChoice:
+                    terminal_obstacles: Sequence[Obstacle] = (), apart_later: bool = False,
+                    keep_side: bool = False) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
     acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step).
@@ -258,6 +259,15 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     if previous is not None:
         cost[-1] -= hold_cost
         safe[-1] = clear[-1] >= clearance_m - hold_clearance_m and (out_of_path is None or out_of_path[-1])
+    if keep_side and previous is not None and safe.any():
+        ships = [ob for ob in terminal_obstacles if not is_zone_ident(ob.ident)]
+        if ships:
+            end = tracks[:, -1]
+            side = np.stack([np.sign(ob.vel_ned_mps[0] * (end[:, 1] - ob.pos_ned_m[1])
+                                     - ob.vel_ned_mps[1] * (end[:, 0] - ob.pos_ned_m[0])) for ob in ships], axis=1)
+            same = (side == side[-1]).all(axis=1)
+            if (safe & same).any():
+                safe &= same
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
     elif previous is not None and clear[-1] >= clear.max() - (slack := hold_clearance_m if hold_max_cpa_m is None

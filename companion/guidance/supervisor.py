@@ -63,6 +63,9 @@ class GuidanceSettings:
     escape_out_of_path: bool = spec(False, doc="a clear look-ahead escape must end out of the faster contacts' path "
                                     "(Rule 17(b)): stopped where its track ends, clear of each for two band times more")
 
+    escape_keeps_side: bool = spec(
+        True, doc="a held look-ahead escape keeps to its side of each faster contact's track while a candidate there "
+        "is clear (Rule 8(a), 17(b): one positive action, not a course to either side by turns; session 21)")
     relax_uncertainty_margin: bool = spec(
         True, doc="when no velocity keeps every track's enlarged disc (R + k sigma) clear, solve the cone QP again "
         "with each track's own disc R at its mean position before the max-CPA fallback (Rule 2(b); session 21)")
