@@ -558,7 +558,8 @@ def _escape_faster(params: PilotParams, memory: PilotMemory, plan: VelocityPlan,
                                               terminal_s=ESCAPE_TERMINAL_BANDS * params.band_time_s
                                               if g.escape_out_of_path else 0.0,
                                               terminal_obstacles=fast, apart_later=g.max_cpa_apart_later,
-                                              keep_side=g.escape_keeps_side)
+                                              keep_side=g.escape_keeps_side,
+                                              target_vel_ned_mps=plan.target_vel_ned_mps)
     rules = dict(rules)
     for ob in fast:
         rules[ob.ident] = f"{_ESCAPE_RULE} ({rules.get(ob.ident, _NO_ROLE_RULE)})"

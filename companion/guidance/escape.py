@@ -208,7 +208,7 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
                     hold_cost: float = 0.01, hold_clearance_m: float = 0.0,
                     hold_max_cpa_m: float | None = None, terminal_s: float = 0.0,
                     terminal_obstacles: Sequence[Obstacle] = (), apart_later: bool = False,
-                    keep_side: bool = False) -> EscapeChoice:
+                    keep_side: bool = False, target_vel_ned_mps: np.ndarray | None = None) -> EscapeChoice:
     """The look-ahead's choice (module docstring). desired U' (2,), own position (2,), heading (rad),
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
     acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step).
@@ -260,14 +260,24 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
         cost[-1] -= hold_cost
         safe[-1] = clear[-1] >= clearance_m - hold_clearance_m and (out_of_path is None or out_of_path[-1])
     if keep_side and previous is not None and safe.any():
-        ships = [ob for ob in terminal_obstacles if not is_zone_ident(ob.ident)]
-        if ships:
-            end = tracks[:, -1]
-            side = np.stack([np.sign(ob.vel_ned_mps[0] * (end[:, 1] - ob.pos_ned_m[1])
-                                     - ob.vel_ned_mps[1] * (end[:, 0] - ob.pos_ned_m[0])) for ob in ships], axis=1)
-            same = (side == side[-1]).all(axis=1)
-            if (safe & same).any():
-                safe &= same
+        # Rule 15 read with 17(b) and 8(a): a track we must cross to go where U' leads is crossed astern of a faster
+        # contact, not tried ahead of it and backed out of (fast-10-00275: five changes of side in 27 s). Where the
+        # escape held ends out of its path (both discs off its line, now) and U' leads across, the candidates
+        # ending across are out while one on our side is clear.
+        end = tracks[:, -1]
+        lead = np.asarray(own_pos_ned_m, float) + (U if target_vel_ned_mps is None else np.asarray(target_vel_ned_mps, float)) * horizon_s
+        keep = np.ones(len(C), dtype=bool)
+        for ob in terminal_obstacles:
+            vn, ve = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
+            speed_j = math.hypot(vn, ve)
+            if is_zone_ident(ob.ident) or speed_j < 1e-9:
+                continue
+            off = (vn * (end[:, 1] - ob.pos_ned_m[1]) - ve * (end[:, 0] - ob.pos_ned_m[0])) / speed_j
+            off_lead = (vn * (lead[1] - ob.pos_ned_m[1]) - ve * (lead[0] - ob.pos_ned_m[0])) / speed_j
+            if abs(off[-1]) >= own_disc_radius_m + ob.disc_radius_m and (off_lead > 0.0) != (off[-1] > 0.0):
+                keep &= (off > 0.0) == (off[-1] > 0.0)
+        if (safe & keep).any():
+            safe &= keep
     if safe.any():
         i = int(np.flatnonzero(safe)[np.argmin(cost[safe])])
     elif previous is not None and clear[-1] >= clear.max() - (slack := hold_clearance_m if hold_max_cpa_m is None

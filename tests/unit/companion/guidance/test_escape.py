@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from companion.guidance.avoidance import avoid_cones
-from companion.guidance.escape import SPEED_FRACTIONS, Envelope, escape_velocity, track_clearance_m, unicycle_tracks
+from companion.guidance.escape import COURSE_STEP_DEG, SPEED_FRACTIONS, Envelope, escape_velocity, track_clearance_m, unicycle_tracks
 from companion.obstacle import Obstacle
 from companion.zones import ZONE_IDENT_PREFIX
 
@@ -210,3 +210,43 @@ def test_that_a_clear_escape_ends_out_of_the_faster_contacts_path():
     held = escape_velocity(U, np.zeros(2), 0.0, own_vel, 3.5, [ob], terminal_s=50.0, terminal_obstacles=[ob],
                            previous=ahead.vel_ned_mps, hold_cost=0.05, hold_clearance_m=1.0, **kw)
     assert np.allclose(held.vel_ned_mps, out.vel_ned_mps)
+
+
+def test_that_a_held_escape_keeps_to_its_side_of_the_faster_contacts_track_while_one_there_is_clear():
+    # A 1 m/s overtaker from dead astern; we hold an escape to port (-36 deg) that now keeps only 2.5 m (no
+    # slack: not acceptable), and U' points to starboard. Without keep_side the cheapest clear candidate is
+    # across the contact's track (+45 deg); with it, the cheapest clear one on our side (-45 deg, as clear):
+    # fast-10-00275 changed side five times in 27 s and ended 6.6 m off the track where the discs need 7.
+    # A shore edge 8 m to port leaves no clear candidate on that side: then the other side, as before.
+    own_pos, own_vel, U = np.zeros(2), np.array([0.55, 0.0]), np.array([0.3, 0.3])
+    ob = contact([-20.0, 0.0], [1.0, 0.0])
+    t = np.arange(0.0, 50.0 + 1e-9, 0.5)
+    held = None
+    for course in np.radians(-np.arange(0.0, 180.0, 1.0)):        # the first course to port keeping 2.5 m
+        tr = unicycle_tracks(own_pos, 0.0, 0.55, np.array([course]), np.array([0.55]), np.zeros(1), ENV, t)
+        if 2.5 <= track_clearance_m(tr, t, 3.5, [ob])[0] < 3.0:
+            held = 0.55 * np.array([math.cos(course), math.sin(course)])
+            break
+    assert held is not None and held[1] < 0.0
+    shore = contact([0.0, -8.0], [0.0, 0.0], ident=ZONE_IDENT_PREFIX + "a:0", radius=0.0)
+
+    def choose(obstacles, keep_side):
+        return escape_velocity(U, own_pos, 0.0, own_vel, 3.5, obstacles, env=ENV, horizon_s=50.0, clearance_m=3.0,
+                               previous=held, hold_clearance_m=0.0, terminal_obstacles=[ob], keep_side=keep_side)
+
+    free, kept = choose([ob], False), choose([ob], True)
+    assert free.safe and free.vel_ned_mps[1] > 0.0                  # across its track
+    assert kept.safe and kept.vel_ned_mps[1] < 0.0 and kept.clearance_m >= 3.0   # our side, clear
+    assert not np.allclose(kept.vel_ned_mps, held)
+    # the cheapest clear candidate to port: every candidate of the grid that costs less and ends on the port side
+    # of the contact's track (y < 0) is not clear
+    for c in np.radians(np.arange(0.0, 360.0, COURSE_STEP_DEG)):
+        for f in SPEED_FRACTIONS:
+            v = f * 0.55 * np.array([math.cos(c), math.sin(c)])
+            if np.sum((v - U) ** 2) >= np.sum((kept.vel_ned_mps - U) ** 2) - 1e-9:
+                continue
+            tr = unicycle_tracks(own_pos, 0.0, 0.55, np.array([(c + math.pi) % (2 * math.pi) - math.pi]),
+                                 np.array([f * 0.55]), np.zeros(1), ENV, t)
+            assert tr[0, -1, 1] >= 0.0 or track_clearance_m(tr, t, 3.5, [ob])[0] < 3.0
+    walled = choose([ob, shore], True)
+    assert walled.safe and walled.vel_ned_mps[1] > 0.0              # no clear candidate to port: the other side
