@@ -639,45 +639,6 @@ def _grown_radii(obstacles: Sequence[Obstacle], h_s: float) -> list[float]:
             for ob in obstacles]
 
 
-_MARGIN_RULE = "2(b): track's uncertainty margin given up, no velocity clears R + k sigma"
-
-
-def _nominal_discs(obstacles: Sequence[Obstacle], k_sigma: float) -> list[Obstacle] | None:
-    """Each track's own disc, R_j at its mean position: without the uncertainty margin k sigma the tracker adds
-    (companion.tracking) and without its growth over h_s; None where no disc has a margin (truth, zones)."""
-    if not any([ob.pos_sigma_m > 0.0 for ob in obstacles]):
-        return None
-    return [Obstacle(ob.ident, ob.pos_ned_m, ob.vel_ned_mps, ob.disc_radius_m - k_sigma * ob.pos_sigma_m,
-                     ob.hull_radius_m) if ob.pos_sigma_m > 0.0 else ob for ob in obstacles]
-
-
-def _relaxed_margin(params: PilotParams, plan: VelocityPlan, pos: np.ndarray, cone, asked: dict,
-                    radial: frozenset[str], cost: dict):
-    """No velocity keeps every enlarged disc clear: the cone QP again on the tracks' own discs
-    (:func:`_nominal_discs`). Its answer, where it has one, replaces the max-CPA fallback, and the contacts whose
-    enlarged disc it does not keep clear over the band time are named; else (cone, ()) unchanged.
-
-    Why: the margin k sigma is a probability bound (86 % at k = 2) that grows with a track's age (q t^3 / 3;
-    a 34 s gap in AIS reports took one to R + 16 m, fast-13-07156). A max-CPA answer over enlarged discs ranks
-    such a phantom above a fresh contact at its true range, and ran from the one into the other. The mean
-    positions are the best estimate of where the contacts are; a velocity that keeps their discs apart is the
-    action that best aids to avoid collision (Rule 2(b)) when none keeps every margin."""
-    g = params.settings.guidance
-    nominal = _nominal_discs(plan.obstacles, params.settings.tracking.disc_sigma_factor)
-    if nominal is None:
-        return cone, ()
-    retry = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, nominal, sides=asked, radial=radial,
-                        departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s, margin_m=plan.margin_m,
-                        max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
-                        max_cpa_apart_later=g.max_cpa_apart_later)
-    if retry.result.fallback:
-        return cone, ()
-    V = retry.result.vel_ned_mps
-    given_up = tuple(ob.ident for ob in plan.obstacles if ob.pos_sigma_m > 0.0 and cone_avoidance.min_separation_within_m(
-        pos, V, ob, params.disc_radius_m + ob.disc_radius_m, params.band_time_s) < 0.0)
-    return replace(retry, result=replace(retry.result, status=f"nominal({retry.result.status})")), given_up
-
-
 def _departure_rule(rule: str) -> str:
     """The rule text of a contact whose cone side departed from the one its rule asked for."""
     return "2(b): departure from the rules' side (" + rule.split(":")[0] + ")"
@@ -716,17 +677,14 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
     cone = avoid_cones(plan.desired_vel_ned_mps, pos, params.disc_radius_m, plan.obstacles, sides=asked,
                        radial=frozenset(radial), departure_cost=cost, horizon_s=params.band_time_s, h_s=g.h_s,
                        margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
-                       stacked=stacked, grow=grow, max_cpa_apart_later=g.max_cpa_apart_later)
-    margin_given_up = ()
-    if cone.result.fallback and g.relax_uncertainty_margin:
-        cone, margin_given_up = _relaxed_margin(params, plan, pos, cone, asked, frozenset(radial), cost)
+                       stacked=stacked, grow=grow, max_cpa_apart_later=g.max_cpa_apart_later,
+                       fallback_sigma_factor=params.settings.tracking.disc_sigma_factor
+                       if g.relax_uncertainty_margin else None)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = _departure_rule(rules[ident])
     for ident in cone.unavoidable:
         rules[ident] = "2(b): no safe velocity, largest CPA"
-    for ident in margin_given_up:
-        rules[ident] = f"{_MARGIN_RULE} ({rules[ident]})"
     # latched: a held contact's, an asked one's, or one latched before (cone.sides names only plan.obstacles)
     sides = {i: sd for i, sd in cone.sides.items() if i in contacts or asked.get(i) is not None or i in memory.sides}
     return cone.result, rules, cone.unavoidable, sides

@@ -450,6 +450,20 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
     return cands[best].copy(), best_sep
 
 
+def nominal_discs(obstacles: Sequence[Obstacle], sigma_factor: float) -> list[Obstacle]:
+    """Each track's own disc, R_j = disc_radius_m - k pos_sigma_m at its mean position, without the uncertainty
+    margin k sigma the tracker adds (companion.tracking) or its growth over h_s; an obstacle without one (truth,
+    zones) as it is.
+
+    Why the max-CPA fallback weighs these: the margin is a probability bound (86 % at k = 2) that grows with a
+    track's age (q t^3 / 3). Where no velocity keeps every enlarged disc clear, ranking velocities by their worst
+    enlarged separation put a track unheard for 34 s (R + 16 m around a mean 3-9 m off) above a fresh contact at its
+    true range, and ran from the one into the other (fast-13-07156). Against one contact the ranking is the same
+    (a constant shift); between contacts the mean positions are the best estimate of which is nearer."""
+    return [Obstacle(ob.ident, ob.pos_ned_m, ob.vel_ned_mps, ob.disc_radius_m - sigma_factor * ob.pos_sigma_m,
+                     ob.hull_radius_m) if ob.pos_sigma_m > 0.0 else ob for ob in obstacles]
+
+
 @fast_init
 @dataclass(frozen=True, slots=True, eq=False)
 class ConeAvoidance:
@@ -522,7 +536,7 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                 max_speed_mps: float,
                 backend: Backend = "daqp", stacked=None,
                 grow: Callable[[Obstacle, int], Obstacle] | None = None,
-                max_cpa_apart_later: bool = False) -> ConeAvoidance:
+                max_cpa_apart_later: bool = False, fallback_sigma_factor: float | None = None) -> ConeAvoidance:
     """min ||V - U'||^2 subject to one cone half-plane per contact and the speed octagon.
 
     ``sides``: the side asked for per contact (None or missing: the nearer edge); ``radial``:
@@ -533,6 +547,9 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     ``grow`` (obstacle, its index) -> the obstacle as the QP is to see it (the pilot's grown discs, whose radii
     ``stacked`` then holds): the same answer as for the list of grown obstacles, each built only where it is
     read (not for the redundant contacts below, unless the max-CPA fallback takes every contact).
+    ``fallback_sigma_factor`` k ([guidance] relax_uncertainty_margin): the max-CPA fallback weighs each track's own
+    disc, R_j = disc_radius_m - k pos_sigma_m at its mean position (:func:`nominal_discs`), not the disc enlarged
+    by its uncertainty; None: the enlarged discs, as the QP sees them.
     """
     U = np.asarray(desired_vel_ned_mps, float)
     departure_cost = departure_cost or {}
@@ -666,6 +683,8 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     considered = threats or list(everyone)
     # the shore counts whether its cone bites or not: the escape must not run aground
     considered = considered + [ob for ob in everyone if is_zone_ident(ob.ident) and ob not in considered]
+    if fallback_sigma_factor is not None:
+        considered = nominal_discs(considered, fallback_sigma_factor)
     V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, considered,
                               max_speed_mps=max_speed_mps, horizon_s=horizon_s, apart_later=max_cpa_apart_later)
     worst = [ob.ident for ob in considered
