@@ -184,7 +184,7 @@ NOISE_ESCAPE_REGRESSIONS = [
     ("fast", 4, 1230, True),     # +1.82 but no arrival
     # the max-CPA hold of 1 m kept a course 1 m worse than the best to the overlap; 0.3 m (ESCAPE_MAX_CPA_HOLD_M):
     ("fast", 4, 1775, True),     # -0.486 with the 1 m hold (-0.308 on 523c9a9), +0.285 then; -0.516 since
-                                 # the grown disc (KNOWN_BROKEN)
+                                 # the grown disc; +2.108 with escape_keeps_side (session 21; SIDE_REGRESSIONS)
     ("fast", 4, 2815, True), ("fast", 4, 3184, True),
                                  # later finds of the seed-4 campaign on 523c9a9: -1.08, -0.16 (+3.97, +3.37 now)
 ]
@@ -249,9 +249,16 @@ DEFAULT_FIXES_REGRESSIONS = [
 WARMUP_FIXES_REGRESSIONS = [
     ("fast", 10, 275, True),
 ]
-DEFAULT_SIDE_BROKEN = ("-0.441 with the default (the role hold on or off; seed 10, AIS noise, 60 s warm-up): the "
-                       "look-ahead's clear answer changed side five times, across a faster contact's track ahead of "
-                       "it and back; +3.13 with escape_out_of_path")
+# ... and by the default since session 21 ([guidance] escape_keeps_side): a held look-ahead escape that ends out of
+# a faster contact's path keeps to its side of that track while one candidate there is clear, where U leads across
+NO_SIDE = ("guidance.escape_keeps_side=false",)
+SIDE_REGRESSIONS = [
+    ("fast", 10, 275, True, 60.0),   # -0.441: the look-ahead's clear answer changed side five times (+3.05 now)
+    ("fast", 4, 1775, True, 0.0),    # -0.516: two of ts2's reports lost in a row, then no clear candidate (+2.11)
+]
+NO_SIDE_BROKEN = ("without escape_keeps_side: fast-10-00275 -0.441 (seed 10, AIS noise, 60 s warm-up; the look-ahead's "
+                  "clear answer changed side five times across a faster contact's track ahead of it), fast-4-01775 "
+                  "-0.516 (AIS noise, cold start: 26 s unheard, then no clear candidate)")
 # The keys' 10^4 proof's one overlap, keys on and off alike (-0.201): two of ts2's speed reports read -2.8 and -3.8
 # sigma low, the track took ~90 % of each and read ts2 stopped (0.016 m/s), a static contact had no role, and ts1
 # crossed its bow. With the role hold ([colregs] stopped_role_hold_s = 30, the default since session 19) the role
@@ -269,13 +276,13 @@ NO_HOLD_BROKEN = ("-0.201 without the role hold, keys on and off (the keys' 10^4
 # The default's noisy 10^4 proof's one overlap (session 20, seed 13, AIS noise, 60 s warm-up): ts1 heard nothing of own
 # for 34 s (reports lost), its track's disc grew to R + 16 m around a mean position 3-9 m off, no velocity kept that
 # disc clear, and the max-CPA answer over enlarged discs ran from it into ts2 (-0.452). [guidance]
-# relax_uncertainty_margin (the default since session 21) solves the cone QP again on the tracks' own discs: +0.340.
+# relax_uncertainty_margin (the default since session 21) ranks the max-CPA fallback by the tracks' own discs: +4.237.
 MARGIN_REGRESSIONS = [
     ("fast", 13, 7156, True),
 ]
 NO_RELAX = ("guidance.relax_uncertainty_margin=false",)
 NO_RELAX_BROKEN = ("-0.452 without the relaxed margin (seed 13, AIS noise, 60 s warm-up): a 34 s gap in ts1's reports "
-                   "of own grew own's disc to R + 16 m and the max-CPA answer ran from it into ts2; +0.340 with it")
+                   "of own grew own's disc to R + 16 m and the max-CPA answer ran from it into ts2; +4.237 with it")
 
 
 def _regression_id(case):
@@ -284,11 +291,7 @@ def _regression_id(case):
 
 
 # Broken by a later change, kept visible: strict, so fixing it turns the xfail into a failure to remove it here.
-KNOWN_BROKEN = {
-    ("fast", 4, 1775, True): "-0.516 since the grown disc (companion.pilot._grown_discs, f9862e8): the cone on the "
-                             "grown discs went infeasible against 1.09 m/s traffic and the look-ahead took max CPA; "
-                             "two of ts2's reports lost in a row (26 s unheard, the track's prediction 6 m off)",
-}
+KNOWN_BROKEN: dict = {}   # (fast-4-01775, the last one, is kept clear by escape_keeps_side since session 21)
 
 
 def _params(cases):
@@ -328,12 +331,19 @@ def test_that_session_14s_opt_in_fixes_keep_the_fresh_seeds_overlap_clear(family
     _run_campaign_case(family, seed, index, noise, SESSION_14_FIXES, ais_warmup_s=60.0)
 
 
-@pytest.mark.parametrize("family,seed,index,noise",
-                         [pytest.param(*c, id=_regression_id(c), marks=pytest.mark.xfail(strict=True,
-                                                                                         reason=DEFAULT_SIDE_BROKEN))
-                          for c in WARMUP_FIXES_REGRESSIONS])
-def test_that_the_default_crossing_a_faster_contacts_track_keeps_to_one_side(family, seed, index, noise):
-    _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)   # the default, known broken: visible here
+@pytest.mark.parametrize("family,seed,index,noise,warmup", SIDE_REGRESSIONS,
+                         ids=[_regression_id(c[:4]) for c in SIDE_REGRESSIONS])
+def test_that_the_default_crossing_a_faster_contacts_track_keeps_to_one_side(family, seed, index, noise, warmup):
+    _run_campaign_case(family, seed, index, noise, ais_warmup_s=warmup)   # the default: escape_keeps_side
+
+
+@pytest.mark.parametrize("family,seed,index,noise,warmup",
+                         [pytest.param(*c, id=_regression_id(c[:4]), marks=pytest.mark.xfail(strict=True,
+                                                                                              reason=NO_SIDE_BROKEN))
+                          for c in SIDE_REGRESSIONS])
+def test_that_without_keeping_its_side_the_escape_crosses_a_faster_contacts_track_and_back(family, seed, index, noise,
+                                                                                            warmup):
+    _run_campaign_case(family, seed, index, noise, NO_SIDE, ais_warmup_s=warmup)
 
 
 @pytest.mark.parametrize("family,seed,index,noise", MARGIN_REGRESSIONS,

@@ -178,16 +178,16 @@ def test_that_no_safe_velocity_is_said_once_with_the_contact_and_the_reason():
     assert outs[0].rules["mmsi:235012345"].startswith("2(b): no safe velocity")
 
 
-def test_that_a_stale_tracks_margin_gives_way_to_a_fresh_contacts_disc_when_no_velocity_keeps_both():
-    # A track 9 m abeam, not heard for a while: sigma 3 m, its disc R + 2 sigma = 9.5 m covers ours now (the
-    # nominal discs are 2 m apart). A fresh contact closes head-on. No velocity keeps the enlarged disc clear,
-    # and a max-CPA answer over enlarged discs stops dead (every velocity ties at the phantom's overlap) while
-    # the fresh contact's disc runs into ours: fast-13-07156 in small. [guidance] relax_uncertainty_margin
-    # solves the cone QP again on the tracks' own discs and keeps both of them clear.
+def test_that_the_max_cpa_fallback_weighs_a_stale_tracks_own_disc_not_its_uncertainty_margin():
+    # A track 9.5 m off our starboard bow, unheard for a while: sigma 3 m, its disc R + 2 sigma = 9.5 m covers ours
+    # now (the own discs are 2.5 m apart). A fresh contact crosses from port at 0.5 m/s. No velocity keeps the
+    # enlarged disc clear. Ranked by enlarged discs, every velocity that does not close the phantom ties at its
+    # overlap, and the answer runs into the fresh contact's path: fast-13-07156 in small. [guidance]
+    # relax_uncertainty_margin ranks the tracks' own discs and keeps both of them clear.
     k = NEW.tracking.disc_sigma_factor
-    stale = Obstacle("mmsi:1", np.array([0.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
-    fresh = Obstacle("mmsi:2", np.array([12.0, -2.0]), np.array([-0.3, 0.0]), 3.5, 2.0)
-    nominal = replace(stale, disc_radius_m=3.5)
+    stale = Obstacle("mmsi:1", np.array([3.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
+    fresh = Obstacle("mmsi:2", np.array([0.0, -14.0]), np.array([0.0, 0.5]), 3.5, 2.0)
+    own_disc = replace(stale, disc_radius_m=3.5, pos_sigma_m=0.0)
 
     def step(relax):
         s = replace(NEW, guidance=replace(NEW.guidance, relax_uncertainty_margin=relax))
@@ -195,15 +195,15 @@ def test_that_a_stale_tracks_margin_gives_way_to_a_fresh_contacts_disc_when_no_v
         out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
         V, T = out.chosen_vel_ned_mps, params.band_time_s
         return out, min_separation_within_m(np.zeros(2), V, fresh, 7.0, T), min_separation_within_m(
-            np.zeros(2), V, nominal, 7.0, T)
+            np.zeros(2), V, own_disc, 7.0, T)
 
     out, fresh_sep, stale_sep = step(True)
-    assert out.avoidance.status == "nominal(optimal)" and not out.avoidance.fallback and out.unavoidable == ()
+    assert out.avoidance.fallback and out.avoidance.status.startswith("max_cpa")   # still no velocity for R + k sigma
     assert fresh_sep >= 0.0 and stale_sep >= 0.0                 # both own discs clear over the band time
-    assert out.rules["mmsi:1"].startswith("2(b): track's uncertainty margin given up")
-    assert not out.rules["mmsi:2"].startswith("2(b)")          # the fresh contact keeps its rule
-    old, old_fresh, _ = step(False)
-    assert old.avoidance.status.startswith("max_cpa") and old_fresh < -1.0   # the old answer: into the fresh one
+    assert out.unavoidable == ()                                  # said only of a contact whose own disc is not kept
+    old, old_fresh, old_stale = step(False)
+    assert old.avoidance.status.startswith("max_cpa") and old_fresh < 0.0    # the old answer: into the fresh one
+    assert min(fresh_sep, stale_sep) > min(old_fresh, old_stale) + 1.0
 
 
 def test_that_a_contact_no_velocity_clears_even_at_its_own_disc_keeps_the_max_cpa_answer():

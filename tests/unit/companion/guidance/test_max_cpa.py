@@ -88,3 +88,21 @@ def test_that_inside_a_disc_the_tie_goes_to_the_velocity_apart_again_over_the_se
                     separation_from_m(np.zeros(2), v, ob, 7.0, 12.5, 25.0) >= 0.0:
                 apart.append(float(np.hypot(*(v - U))))
     assert float(np.hypot(*(V - U))) == pytest.approx(min(apart))
+
+
+def test_that_the_fallback_over_own_discs_ranks_one_contact_as_its_enlarged_disc_does():
+    # a 1.1 m/s overtaker 9.5 m astern with an uncertainty margin (sigma 0.5 m, k = 2): no velocity keeps its disc
+    # clear. Against one contact the own disc only shifts every separation by k sigma = 1 m: the same answer, and the
+    # reported violation is that of the own disc (1 m less)
+    from companion.guidance.avoidance import avoid_cones, nominal_discs
+    ob = Obstacle("mmsi:1", np.array([-9.5, 0.0]), np.array([1.1, 0.0]), 3.5 + 2.0 * 0.5, 2.0, 0.5)
+    args = (np.array([0.4, 0.0]), np.zeros(2), 3.5, [ob])
+    kw = dict(sides={}, horizon_s=25.0, h_s=6.0, margin_m=1.0, max_speed_mps=0.55)
+    enlarged, own = avoid_cones(*args, **kw), avoid_cones(*args, **kw, fallback_sigma_factor=2.0)
+    assert enlarged.result.fallback and own.result.fallback
+    np.testing.assert_allclose(own.result.vel_ned_mps, enlarged.result.vel_ned_mps)
+    assert own.result.violation_m == pytest.approx(enlarged.result.violation_m - 1.0)
+    (nominal,) = nominal_discs([ob], 2.0)
+    assert nominal.disc_radius_m == pytest.approx(3.5) and nominal.pos_sigma_m == 0.0
+    zone = Obstacle(ZONE_IDENT_PREFIX + "a:0", np.array([10.0, 0.0]), np.zeros(2), 0.0, 0.0)
+    assert nominal_discs([zone], 2.0)[0] is zone                  # no margin: passed through
