@@ -679,7 +679,7 @@ def _avoid_cones(params: PilotParams, memory: PilotMemory, plan: VelocityPlan, p
                        margin_m=plan.margin_m, max_speed_mps=g.max_speed_mps, backend=g.qp_backend,
                        stacked=stacked, grow=grow, max_cpa_apart_later=g.max_cpa_apart_later,
                        fallback_sigma_factor=params.settings.tracking.disc_sigma_factor
-                       if g.relax_uncertainty_margin else None)
+                       if g.relax_uncertainty_margin else None, max_cpa_weighs_all=g.max_cpa_weighs_all)
     for ident in cone.departed:
         if ident in cost:
             rules[ident] = _departure_rule(rules[ident])

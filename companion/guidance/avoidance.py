@@ -415,7 +415,7 @@ def separations_within_m(own_pos_ned_m: np.ndarray, vels_ned_mps: np.ndarray, ob
 
 def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_disc_radius_m: float,
                      obstacles: Sequence[Obstacle], *, max_speed_mps: float, horizon_s: float,
-                     apart_later: bool = False) -> tuple[np.ndarray, float]:
+                     apart_later: bool = False, leximin: int = 0) -> tuple[np.ndarray, float]:
     """When no velocity keeps every disc apart: the velocity (2,) within the speed limit whose
     least disc separation over the horizon (worst contact) is largest, and that separation (m).
     Shore first: a velocity that keeps clear of every zone edge (companion.zones) beats one that
@@ -442,9 +442,14 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
         later_c = [0.0] * len(cands)
     shore_c = np.minimum(seps[:, zone], 0.0).min(axis=1, initial=0.0).tolist()
     dist_c = np.hypot(cands[:, 0] - U[0], cands[:, 1] - U[1]).tolist()
+    if leximin and seps.shape[1] > 1:
+        # ties in the worst separation go to the next worst, up to ``leximin`` contacts (lexicographic max-min)
+        rest_c = np.round(np.sort(seps, axis=1)[:, 1:1 + leximin], 2).tolist()
+    else:
+        rest_c = [()] * len(cands)
     best, best_key, best_sep = 0, None, -math.inf
-    for c, (sep, lat, shore, dist) in enumerate(zip(sep_c, later_c, shore_c, dist_c)):
-        key = (round(shore, 2), round(sep, 2), round(lat, 2), -dist)
+    for c, (sep, lat, shore, dist, rest) in enumerate(zip(sep_c, later_c, shore_c, dist_c, rest_c)):
+        key = (round(shore, 2), round(sep, 2), round(lat, 2), *rest, -dist)
         if best_key is None or key > best_key:
             best, best_key, best_sep = c, key, sep
     return cands[best].copy(), best_sep
@@ -476,6 +481,7 @@ class ConeAvoidance:
     unavoidable: tuple[str, ...]
 
 
+MAX_CPA_LEXIMIN = 3   # with max_cpa_weighs_all: ties in the worst separation go to the next worst, to this many
 COMPILED_CONES = True    # avoid_cones with the planar backend: the compiled twin of its loop (cone_kernel)
 _SIDE_NAMES: tuple[Side, Side] = ("port", "starboard")
 _SIDE_CODES = {None: cone_kernel.NO_SIDE, "port": cone_kernel.PORT, "starboard": cone_kernel.STARBOARD}
@@ -536,7 +542,8 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
                 max_speed_mps: float,
                 backend: Backend = "daqp", stacked=None,
                 grow: Callable[[Obstacle, int], Obstacle] | None = None,
-                max_cpa_apart_later: bool = False, fallback_sigma_factor: float | None = None) -> ConeAvoidance:
+                max_cpa_apart_later: bool = False, fallback_sigma_factor: float | None = None,
+                max_cpa_weighs_all: bool = False) -> ConeAvoidance:
     """min ||V - U'||^2 subject to one cone half-plane per contact and the speed octagon.
 
     ``sides``: the side asked for per contact (None or missing: the nearer edge); ``radial``:
@@ -549,7 +556,9 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     read (not for the redundant contacts below, unless the max-CPA fallback takes every contact).
     ``fallback_sigma_factor`` k ([guidance] relax_uncertainty_margin): the max-CPA fallback weighs each track's own
     disc, R_j = disc_radius_m - k pos_sigma_m at its mean position (:func:`nominal_discs`), not the disc enlarged
-    by its uncertainty; None: the enlarged discs, as the QP sees them.
+    by its uncertainty; None: the enlarged discs, as the QP sees them. ``max_cpa_weighs_all`` ([guidance]
+    max_cpa_weighs_all): the fallback weighs every contact, not only those whose cone bites U', and a tie in the
+    worst separation goes to the next worst (up to MAX_CPA_LEXIMIN contacts) before the nearest U'.
     """
     U = np.asarray(desired_vel_ned_mps, float)
     departure_cost = departure_cost or {}
@@ -680,13 +689,14 @@ def avoid_cones(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, own_
     threats = [ob for ob, r in zip(obstacles, rows) if r.threat or ob.ident in radial]
     if isinstance(everyone, _Grown):
         everyone = everyone.all()
-    considered = threats or list(everyone)
+    considered = list(everyone) if max_cpa_weighs_all else (threats or list(everyone))
     # the shore counts whether its cone bites or not: the escape must not run aground
     considered = considered + [ob for ob in everyone if is_zone_ident(ob.ident) and ob not in considered]
     if fallback_sigma_factor is not None:
         considered = nominal_discs(considered, fallback_sigma_factor)
     V, sep = max_cpa_velocity(U, own_pos_ned_m, own_disc_radius_m, considered,
-                              max_speed_mps=max_speed_mps, horizon_s=horizon_s, apart_later=max_cpa_apart_later)
+                              max_speed_mps=max_speed_mps, horizon_s=horizon_s, apart_later=max_cpa_apart_later,
+                              leximin=MAX_CPA_LEXIMIN if max_cpa_weighs_all else 0)
     worst = [ob.ident for ob in considered
              if _separation_within_m(own_pos_ned_m, V, ob, own_disc_radius_m + ob.disc_radius_m, horizon_s) < 0.0]
     shore = any(is_zone_ident(ob.ident) for ob in considered)
