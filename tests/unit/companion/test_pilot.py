@@ -206,6 +206,30 @@ def test_that_the_max_cpa_fallback_weighs_a_stale_tracks_own_disc_not_its_uncert
     assert min(fresh_sep, stale_sep) > min(old_fresh, old_stale) + 1.0
 
 
+def test_that_the_max_cpa_fallback_weighs_a_contact_whose_cone_does_not_bite_the_desired_velocity():
+    # The stale track dead abeam (own discs 2 m apart, its enlarged disc over ours) and a fresh contact head-on
+    # 12 m ahead. Rule 14 turns U' to starboard, toward the stale track, so only the stale track's cone bites U'.
+    # Weighing that one alone, the fallback stops dead (every velocity not closing it ties) and the head-on
+    # contact runs into us; [guidance] max_cpa_weighs_all weighs both (ties to the next worst) and backs away.
+    k = NEW.tracking.disc_sigma_factor
+    stale = Obstacle("mmsi:1", np.array([0.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
+    fresh = Obstacle("mmsi:2", np.array([12.0, 0.0]), np.array([-0.3, 0.0]), 3.5, 2.0)
+    own_disc = replace(stale, disc_radius_m=3.5, pos_sigma_m=0.0)
+
+    def step(weighs_all):
+        s = replace(NEW, guidance=replace(NEW.guidance, max_cpa_weighs_all=weighs_all))
+        params = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+        out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
+        V, T = out.chosen_vel_ned_mps, params.band_time_s
+        return out, min_separation_within_m(np.zeros(2), V, fresh, 7.0, T), min_separation_within_m(
+            np.zeros(2), V, own_disc, 7.0, T)
+
+    out, fresh_sep, stale_sep = step(True)
+    assert out.avoidance.fallback and fresh_sep >= 0.0 and stale_sep >= 0.0
+    old, old_fresh, _ = step(False)
+    assert np.allclose(old.chosen_vel_ned_mps, 0.0) and old_fresh < -2.0     # stopped in the head-on's path
+
+
 def test_that_a_contact_no_velocity_clears_even_at_its_own_disc_keeps_the_max_cpa_answer():
     # faster than our top speed from astern, with an uncertainty margin: the relaxed QP has no velocity either
     k = NEW.tracking.disc_sigma_factor

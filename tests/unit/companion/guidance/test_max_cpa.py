@@ -19,9 +19,10 @@ def separation_from_m(own, v, ob, radii, t0, t1):
     return float(np.hypot(*(r + w * t))) - radii
 
 
-def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s, apart_later=False):
+def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s, apart_later=False, leximin=0):
     """The definition, one velocity and one contact at a time (``apart_later``: ties then to the least separation
-    over the horizon's second half, up to 0; it decides only when every velocity overlaps)."""
+    over the horizon's second half, up to 0; it decides only when every velocity overlaps; ``leximin``: then to the
+    next worst separations, that many, each to the cm)."""
     cands = [np.zeros(2), np.asarray(U, float)]
     for k in range(48):
         a = 2.0 * math.pi * k / 48
@@ -35,15 +36,16 @@ def scalar_max_cpa(U, own, own_R, obstacles, max_speed_mps, horizon_s, apart_lat
                  for (d, z), ob in zip(seps, obstacles)]
         sep = min((d for d, _ in seps), default=math.inf)
         shore = min((min(d, 0.0) for d, z in seps if z), default=0.0)
+        rest = tuple(round(d, 2) for d in sorted(d for d, _ in seps)[1:1 + leximin]) if len(seps) > 1 else ()
         key = (round(shore, 2), round(sep, 2), round(min(min(later, default=math.inf), 0.0), 2) if apart_later else 0.0,
-               -float(np.hypot(*(v - U))))
+               *rest, -float(np.hypot(*(v - U))))
         if best_key is None or key > best_key:
             best, best_key, best_sep = v, key, sep
     return best, best_sep
 
 
-@pytest.mark.parametrize("apart_later", [False, True])
-def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition(apart_later):
+@pytest.mark.parametrize("apart_later,leximin", [(False, 0), (True, 0), (False, 3), (True, 3)])
+def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition(apart_later, leximin):
     rng = np.random.default_rng(0)
     for _ in range(80):
         obs = []
@@ -56,9 +58,9 @@ def test_that_the_array_max_cpa_picks_the_same_velocity_as_the_scalar_definition
         U = rng.uniform(-1.5, 1.5, 2) if rng.random() < 0.9 else np.zeros(2)
         own = rng.uniform(-2, 2, 2)
         v_max, horizon = float(rng.uniform(0.5, 3)), float(rng.uniform(5, 60))
-        want_v, want_sep = scalar_max_cpa(U, own, 1.5, obs, v_max, horizon, apart_later)
+        want_v, want_sep = scalar_max_cpa(U, own, 1.5, obs, v_max, horizon, apart_later, leximin)
         got_v, got_sep = max_cpa_velocity(U, own, 1.5, obs, max_speed_mps=v_max, horizon_s=horizon,
-                                          apart_later=apart_later)
+                                          apart_later=apart_later, leximin=leximin)
         np.testing.assert_array_equal(got_v, want_v)
         assert got_sep == want_sep or abs(got_sep - want_sep) <= 1e-12 * max(1.0, abs(want_sep))  # hypot: 1 ulp
 
