@@ -67,7 +67,7 @@ class GuidanceSettings:
         True, doc="a held look-ahead escape keeps to its side of each faster contact's track while a candidate there "
         "is clear (Rule 8(a), 17(b): one positive action, not a course to either side by turns; session 21)")
     max_cpa_weighs_all: bool = spec(
-        False, doc="the max-CPA fallback weighs every contact, not only those whose cone bites U', and a tie in the "
+        True, doc="the max-CPA fallback weighs every contact, not only those whose cone bites U', and a tie in the "
         "worst separation goes to the next worst before the nearest U' (Rule 2(b); session 21)")
     relax_uncertainty_margin: bool = spec(
         True, doc="where no velocity keeps every track's enlarged disc (R + k sigma) clear, the max-CPA fallback weighs "
