@@ -276,13 +276,15 @@ NO_HOLD_BROKEN = ("-0.201 without the role hold, keys on and off (the keys' 10^4
 # The default's noisy 10^4 proof's one overlap (session 20, seed 13, AIS noise, 60 s warm-up): ts1 heard nothing of own
 # for 34 s (reports lost), its track's disc grew to R + 16 m around a mean position 3-9 m off, no velocity kept that
 # disc clear, and the max-CPA answer over enlarged discs ran from it into ts2 (-0.452). [guidance]
-# relax_uncertainty_margin (the default since session 21) ranks the max-CPA fallback by the tracks' own discs: +4.237.
+# relax_uncertainty_margin (the default since session 21) ranks the max-CPA fallback by the tracks' own discs:
+# +4.24 alone; max_cpa_weighs_all (ties in the phantom's overlap go to the next worst, ts2): +2.95 alone; both +4.28.
 MARGIN_REGRESSIONS = [
     ("fast", 13, 7156, True),
 ]
-NO_RELAX = ("guidance.relax_uncertainty_margin=false",)
-NO_RELAX_BROKEN = ("-0.452 without the relaxed margin (seed 13, AIS noise, 60 s warm-up): a 34 s gap in ts1's reports "
-                   "of own grew own's disc to R + 16 m and the max-CPA answer ran from it into ts2; +4.237 with it")
+EACH_FALLBACK_FIX = [("guidance.max_cpa_weighs_all=false",), ("guidance.relax_uncertainty_margin=false",)]
+NO_RELAX = ("guidance.relax_uncertainty_margin=false", "guidance.max_cpa_weighs_all=false")
+NO_RELAX_BROKEN = ("-0.452 without both fallback keys (seed 13, AIS noise, 60 s warm-up): a 34 s gap in ts1's reports "
+                   "of own grew own's disc to R + 16 m and the max-CPA answer ran from it into ts2; +4.28 with both")
 
 
 def _regression_id(case):
@@ -348,15 +350,17 @@ def test_that_without_keeping_its_side_the_escape_crosses_a_faster_contacts_trac
 
 @pytest.mark.parametrize("family,seed,index,noise", MARGIN_REGRESSIONS,
                          ids=[_regression_id(c) for c in MARGIN_REGRESSIONS])
-def test_that_a_stale_tracks_margin_does_not_drive_a_vessel_into_a_fresh_contact(family, seed, index, noise):
-    _run_campaign_case(family, seed, index, noise, ais_warmup_s=60.0)   # the default: the relaxed margin
+@pytest.mark.parametrize("overrides", [()] + EACH_FALLBACK_FIX, ids=["default", "relax_alone", "weighs_all_alone"])
+def test_that_a_stale_tracks_margin_does_not_drive_a_vessel_into_a_fresh_contact(family, seed, index, noise,
+                                                                                  overrides):
+    _run_campaign_case(family, seed, index, noise, overrides, ais_warmup_s=60.0)
 
 
 @pytest.mark.parametrize("family,seed,index,noise",
                          [pytest.param(*c, id=_regression_id(c), marks=pytest.mark.xfail(strict=True,
                                                                                          reason=NO_RELAX_BROKEN))
                           for c in MARGIN_REGRESSIONS])
-def test_that_without_the_relaxed_margin_a_stale_tracks_disc_drives_a_vessel_into_a_fresh_contact(family, seed,
+def test_that_without_either_fallback_fix_a_stale_tracks_disc_drives_a_vessel_into_a_fresh_contact(family, seed,
                                                                                                     index, noise):
     _run_campaign_case(family, seed, index, noise, NO_RELAX, ais_warmup_s=60.0)
 

@@ -183,14 +183,15 @@ def test_that_the_max_cpa_fallback_weighs_a_stale_tracks_own_disc_not_its_uncert
     # now (the own discs are 2.5 m apart). A fresh contact crosses from port at 0.5 m/s. No velocity keeps the
     # enlarged disc clear. Ranked by enlarged discs, every velocity that does not close the phantom ties at its
     # overlap, and the answer runs into the fresh contact's path: fast-13-07156 in small. [guidance]
-    # relax_uncertainty_margin ranks the tracks' own discs and keeps both of them clear.
+    # relax_uncertainty_margin ranks the tracks' own discs and keeps both of them clear. (max_cpa_weighs_all off,
+    # to see this key alone: its ties to the next worst clear this case too, as they clear 07156 at +2.95 m.)
     k = NEW.tracking.disc_sigma_factor
     stale = Obstacle("mmsi:1", np.array([3.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
     fresh = Obstacle("mmsi:2", np.array([0.0, -14.0]), np.array([0.0, 0.5]), 3.5, 2.0)
     own_disc = replace(stale, disc_radius_m=3.5, pos_sigma_m=0.0)
 
     def step(relax):
-        s = replace(NEW, guidance=replace(NEW.guidance, relax_uncertainty_margin=relax))
+        s = replace(NEW, guidance=replace(NEW.guidance, relax_uncertainty_margin=relax, max_cpa_weighs_all=False))
         params = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
         out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
         V, T = out.chosen_vel_ned_mps, params.band_time_s
