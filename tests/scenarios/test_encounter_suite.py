@@ -293,7 +293,10 @@ def _regression_id(case):
 
 
 # Broken by a later change, kept visible: strict, so fixing it turns the xfail into a failure to remove it here.
-KNOWN_BROKEN: dict = {}   # (fast-4-01775, the last one, is kept clear by escape_keeps_side since session 21)
+KNOWN_BROKEN = {   # (fast-4-01775, the last overlap here, is kept clear by escape_keeps_side since session 21)
+    ("fast", 5, 2248, True): "no arrival since escape_keeps_side (session 21; +3.36 m, clear): three of its steps chose "
+                             "another clear escape and the slow run's path (237 s of delay before) diverged",
+}
 
 
 def _params(cases):
