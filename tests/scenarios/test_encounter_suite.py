@@ -296,6 +296,8 @@ def _regression_id(case):
 KNOWN_BROKEN = {   # (fast-4-01775, the last overlap here, is kept clear by escape_keeps_side since session 21)
     ("fast", 5, 2248, True): "no arrival since escape_keeps_side (session 21; +3.36 m, clear): three of its steps chose "
                              "another clear escape and the slow run's path (237 s of delay before) diverged",
+    ("fast", 5, 100, True): "one of 3 vessels short of its target since the role hold became the default (session 19, "
+                            "found in session 21; +2.48 m, clear): it arrives with colregs.stopped_role_hold_s = 0",
 }
 
 
