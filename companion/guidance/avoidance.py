@@ -457,8 +457,8 @@ def max_cpa_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
 
 def nominal_discs(obstacles: Sequence[Obstacle], sigma_factor: float) -> list[Obstacle]:
     """Each track's own disc, R_j = disc_radius_m - k pos_sigma_m at its mean position, without the uncertainty
-    margin k sigma the tracker adds (companion.tracking) or its growth over h_s; an obstacle without one (truth,
-    zones) as it is.
+    margin k sigma the tracker adds (companion.tracking; the pilot's growth over h_s, where the disc was grown,
+    stays); an obstacle without one (truth, zones) as it is.
 
     Why the max-CPA fallback weighs these: the margin is a probability bound (86 % at k = 2) that grows with a
     track's age (q t^3 / 3). Where no velocity keeps every enlarged disc clear, ranking velocities by their worst

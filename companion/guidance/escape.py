@@ -202,6 +202,16 @@ class EscapeChoice:
     safe: bool          # clearance >= the clearance asked for
 
 
+def _track_offset_m(ob: Obstacle, points_ned_m: np.ndarray) -> np.ndarray | None:
+    """Signed distance (m) of each point (P, 2) from the line of a contact's track now (positive to its starboard);
+    None for a zone edge or a contact at rest (no track)."""
+    vn, ve = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
+    speed = math.hypot(vn, ve)
+    if is_zone_ident(ob.ident) or speed < 1e-9:
+        return None
+    return (vn * (points_ned_m[:, 1] - ob.pos_ned_m[1]) - ve * (points_ned_m[:, 0] - ob.pos_ned_m[0])) / speed
+
+
 def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, heading_rad: float,
                     own_vel_ned_mps: np.ndarray, own_disc_radius_m: float, obstacles: Sequence[Obstacle], *,
                     env: Envelope, horizon_s: float, clearance_m: float, previous: np.ndarray | None = None,
@@ -213,7 +223,9 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
     velocity (2,) NED; ``previous`` (2,): the last answer (gets ``hold_cost`` (m/s)^2 of credit, and stays
     acceptable down to ``hold_clearance_m`` less clearance: a commitment, not a new choice each step).
     ``apart_later`` ([guidance] max_cpa_apart_later) and ``terminal_s`` > 0 ([guidance] escape_out_of_path): session
-    14's two fixes, off by default (module docstring)."""
+    14's two fixes, off by default (module docstring). ``keep_side`` ([guidance] escape_keeps_side): where the
+    escape held ends out of a ``terminal_obstacles`` contact's path and ``target_vel_ned_mps`` (U; default U')
+    leads across that contact's track, only candidates ending on our side of it are taken while one is clear."""
     U = np.asarray(desired_vel_ned_mps, float)
     speed = float(math.hypot(own_vel_ned_mps[0], own_vel_ned_mps[1]))
     courses = np.radians(np.arange(0.0, 360.0, COURSE_STEP_DEG))
@@ -260,22 +272,20 @@ def escape_velocity(desired_vel_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray, 
         cost[-1] -= hold_cost
         safe[-1] = clear[-1] >= clearance_m - hold_clearance_m and (out_of_path is None or out_of_path[-1])
     if keep_side and previous is not None and safe.any():
-        # Rule 15 read with 17(b) and 8(a): a track we must cross to go where U' leads is crossed astern of a faster
-        # contact, not tried ahead of it and backed out of (fast-10-00275: five changes of side in 27 s). Where the
-        # escape held ends out of its path (both discs off its line, now) and U' leads across, the candidates
-        # ending across are out while one on our side is clear.
-        end = tracks[:, -1]
-        lead = np.asarray(own_pos_ned_m, float) + (U if target_vel_ned_mps is None else np.asarray(target_vel_ned_mps, float)) * horizon_s
+        # Rule 15 read with 17(b) and 8(a): a track we must cross to go where U (toward the target, before the rule
+        # layer) leads is crossed astern of a faster contact, not tried ahead of it and backed out of (fast-10-00275:
+        # five changes of side in 27 s). Where the escape held ends out of its path (both discs off its line, now)
+        # and U leads across, the candidates ending across are out while one on our side is clear.
+        U_target = U if target_vel_ned_mps is None else np.asarray(target_vel_ned_mps, float)
+        points = np.vstack([tracks[:, -1], np.asarray(own_pos_ned_m, float) + U_target * horizon_s])
         keep = np.ones(len(C), dtype=bool)
         for ob in terminal_obstacles:
-            vn, ve = float(ob.vel_ned_mps[0]), float(ob.vel_ned_mps[1])
-            speed_j = math.hypot(vn, ve)
-            if is_zone_ident(ob.ident) or speed_j < 1e-9:
+            off = _track_offset_m(ob, points)   # each candidate's end, then U's lead
+            if off is None:
                 continue
-            off = (vn * (end[:, 1] - ob.pos_ned_m[1]) - ve * (end[:, 0] - ob.pos_ned_m[0])) / speed_j
-            off_lead = (vn * (lead[1] - ob.pos_ned_m[1]) - ve * (lead[0] - ob.pos_ned_m[0])) / speed_j
-            if abs(off[-1]) >= own_disc_radius_m + ob.disc_radius_m and (off_lead > 0.0) != (off[-1] > 0.0):
-                keep &= (off > 0.0) == (off[-1] > 0.0)
+            held, lead = off[-2], off[-1]
+            if abs(held) >= own_disc_radius_m + ob.disc_radius_m and (lead > 0.0) != (held > 0.0):
+                keep &= (off[:-1] > 0.0) == (held > 0.0)
         if (safe & keep).any():
             safe &= keep
     if safe.any():

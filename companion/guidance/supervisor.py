@@ -64,8 +64,8 @@ class GuidanceSettings:
                                     "(Rule 17(b)): stopped where its track ends, clear of each for two band times more")
 
     escape_keeps_side: bool = spec(
-        True, doc="a held look-ahead escape keeps to its side of each faster contact's track while a candidate there "
-        "is clear (Rule 8(a), 17(b): one positive action, not a course to either side by turns; session 21)")
+        True, doc="where a held look-ahead escape ends out of a faster contact's path and the way to the target leads "
+        "across its track, it keeps to its side while a candidate there is clear (Rules 15, 17(b), 8(a); session 21)")
     max_cpa_weighs_all: bool = spec(
         True, doc="the max-CPA fallback weighs every contact, not only those whose cone bites U', and a tie in the "
         "worst separation goes to the next worst before the nearest U' (Rule 2(b); session 21)")

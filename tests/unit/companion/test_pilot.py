@@ -178,6 +178,18 @@ def test_that_no_safe_velocity_is_said_once_with_the_contact_and_the_reason():
     assert outs[0].rules["mmsi:235012345"].startswith("2(b): no safe velocity")
 
 
+def _fallback_step(stale, fresh, **guidance):
+    """One pilot step from the origin at 0.4 m/s north against a stale track and a fresh contact, with guidance
+    overrides: (output, the fresh contact's and the stale track's own disc separation over the band time)."""
+    s = replace(NEW, guidance=replace(NEW.guidance, **guidance))
+    params = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
+    out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
+    V, T = out.chosen_vel_ned_mps, params.band_time_s
+    own_disc = replace(stale, disc_radius_m=3.5, pos_sigma_m=0.0)
+    return out, min_separation_within_m(np.zeros(2), V, fresh, 7.0, T), min_separation_within_m(
+        np.zeros(2), V, own_disc, 7.0, T)
+
+
 def test_that_the_max_cpa_fallback_weighs_a_stale_tracks_own_disc_not_its_uncertainty_margin():
     # A track 9.5 m off our starboard bow, unheard for a while: sigma 3 m, its disc R + 2 sigma = 9.5 m covers ours
     # now (the own discs are 2.5 m apart). A fresh contact crosses from port at 0.5 m/s. No velocity keeps the
@@ -188,15 +200,9 @@ def test_that_the_max_cpa_fallback_weighs_a_stale_tracks_own_disc_not_its_uncert
     k = NEW.tracking.disc_sigma_factor
     stale = Obstacle("mmsi:1", np.array([3.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
     fresh = Obstacle("mmsi:2", np.array([0.0, -14.0]), np.array([0.0, 0.5]), 3.5, 2.0)
-    own_disc = replace(stale, disc_radius_m=3.5, pos_sigma_m=0.0)
 
     def step(relax):
-        s = replace(NEW, guidance=replace(NEW.guidance, relax_uncertainty_margin=relax, max_cpa_weighs_all=False))
-        params = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
-        out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
-        V, T = out.chosen_vel_ned_mps, params.band_time_s
-        return out, min_separation_within_m(np.zeros(2), V, fresh, 7.0, T), min_separation_within_m(
-            np.zeros(2), V, own_disc, 7.0, T)
+        return _fallback_step(stale, fresh, relax_uncertainty_margin=relax, max_cpa_weighs_all=False)
 
     out, fresh_sep, stale_sep = step(True)
     assert out.avoidance.fallback and out.avoidance.status.startswith("max_cpa")   # still no velocity for R + k sigma
@@ -215,24 +221,15 @@ def test_that_the_max_cpa_fallback_weighs_a_contact_whose_cone_does_not_bite_the
     k = NEW.tracking.disc_sigma_factor
     stale = Obstacle("mmsi:1", np.array([0.0, 9.0]), np.zeros(2), 3.5 + k * 3.0, 2.0, 3.0, 0.0)
     fresh = Obstacle("mmsi:2", np.array([12.0, 0.0]), np.array([-0.3, 0.0]), 3.5, 2.0)
-    own_disc = replace(stale, disc_radius_m=3.5, pos_sigma_m=0.0)
 
-    def step(weighs_all):
-        s = replace(NEW, guidance=replace(NEW.guidance, max_cpa_weighs_all=weighs_all))
-        params = PilotParams.build(s, load_vessel("cybership2"), disc_radius_m=3.5, hull_radius_m=2.0)
-        out, _ = pilot_step(params, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [stale, fresh], GOAL, 0.0)
-        V, T = out.chosen_vel_ned_mps, params.band_time_s
-        return out, min_separation_within_m(np.zeros(2), V, fresh, 7.0, T), min_separation_within_m(
-            np.zeros(2), V, own_disc, 7.0, T)
-
-    out, fresh_sep, stale_sep = step(True)
+    out, fresh_sep, stale_sep = _fallback_step(stale, fresh, max_cpa_weighs_all=True)
     assert out.avoidance.fallback and fresh_sep >= 0.0 and stale_sep >= 0.0
-    old, old_fresh, _ = step(False)
+    old, old_fresh, _ = _fallback_step(stale, fresh, max_cpa_weighs_all=False)
     assert np.allclose(old.chosen_vel_ned_mps, 0.0) and old_fresh < -2.0     # stopped in the head-on's path
 
 
 def test_that_a_contact_no_velocity_clears_even_at_its_own_disc_keeps_the_max_cpa_answer():
-    # faster than our top speed from astern, with an uncertainty margin: the relaxed QP has no velocity either
+    # faster than our top speed from astern, with an uncertainty margin: no velocity clears its own disc either
     k = NEW.tracking.disc_sigma_factor
     fast = Obstacle("mmsi:235012345", np.array([-10.5, 0.0]), np.array([1.1, 0.0]), 3.5 + k * 0.5, 2.0, 0.5, 0.0)
     out, _ = pilot_step(NEW_PARAMS, PilotMemory(), np.zeros(3), np.array([0.4, 0.0, 0.0]), [fast], GOAL, 0.0)
